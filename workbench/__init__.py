@@ -1,0 +1,1 @@
+"""The MAPLE debugging workbench: Rerun recordings and a viser web app over rollout traces."""

@@ -1,0 +1,238 @@
+"""The `maple` command line. Only this module (and workbench/cli.py) prints."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from maple.errors import MapleError, MapleInputError
+
+app = typer.Typer(
+    name="maple",
+    help="MAPLE: latent multi-agent rollouts for end-to-end driving.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+scenes_app = typer.Typer(help="Generate, import, inspect and render scenes.",
+                         no_args_is_help=True)
+app.add_typer(scenes_app, name="scenes")
+
+
+def _err(msg: str) -> None:
+    typer.echo(f"error: {msg}", err=True)
+
+
+def _progress(iterable, total: int, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(iterable, total=total, desc=desc, unit="scene", file=sys.stderr,
+                disable=None, dynamic_ncols=True)
+
+
+def _scene_path(out: Path, scene_id: str, fmt: str) -> Path:
+    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in scene_id) or "scene"
+    return out / f"{safe}.{fmt}"
+
+
+def _write_set_summary(out: Path, summaries: list[dict], extra: dict | None = None) -> dict:
+    from maple.scene.io import atomic_write_bytes
+    from maple.scene.summary import set_summary
+
+    agg = set_summary(summaries)
+    if extra:
+        agg.update(extra)
+    atomic_write_bytes(out / "summary.json", json.dumps(agg, indent=2).encode())
+    return agg
+
+
+@scenes_app.command("generate")
+def scenes_generate(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder for the scene files.")],
+    types: Annotated[str, typer.Option(
+        "--types", help="Comma-separated scenario types, or 'all'. See `maple scenes types`.")
+    ] = "all",
+    n: Annotated[int, typer.Option("--n", min=1, help="Number of scenes.")] = 16,
+    seed: Annotated[int, typer.Option("--seed", help="Base seed; scene i uses a seed derived "
+                                                     "from (seed, i).")] = 0,
+    fmt: Annotated[str, typer.Option("--format", help="File format: json or json.gz.")
+                   ] = "json.gz",
+) -> None:
+    """Generate N scenes with the built-in scenario generator and print their summary."""
+    from maple.scene.checks import count_violations
+    from maple.scene.generator import generate_scenes, list_scenario_types
+    from maple.scene.io import save_scene
+    from maple.scene.summary import format_set_summary, scene_summary
+
+    if fmt not in ("json", "json.gz"):
+        raise MapleInputError(f"unknown format {fmt!r} (allowed: json, json.gz)", field="--format")
+    valid = list_scenario_types()
+    chosen = None if types.strip() in ("", "all") else [t.strip() for t in types.split(",")
+                                                        if t.strip()]
+    for t in chosen or []:
+        if t not in valid:
+            raise MapleInputError(f"unknown scenario type {t!r}; valid types: {', '.join(valid)}",
+                                  field="--types")
+    out.mkdir(parents=True, exist_ok=True)
+    summaries, collisions, red_lights = [], 0, 0
+    for scene in _progress(generate_scenes(chosen, n, seed), n, "generate"):
+        save_scene(scene, _scene_path(out, scene.meta.scene_id, fmt))
+        summaries.append(scene_summary(scene, _roles(scene)))
+        v = count_violations(scene)
+        collisions += v["collisions"]
+        red_lights += v["red_light_runs"]
+    agg = _write_set_summary(out, summaries, {"expert_log_collisions": collisions,
+                                              "expert_log_red_light_runs": red_lights})
+    typer.echo(format_set_summary(agg))
+    typer.echo(f"expert logs:       {collisions} collisions, {red_lights} red-light runs")
+    typer.echo(f"wrote {n} scenes to {out}")
+
+
+@scenes_app.command("types")
+def scenes_types() -> None:
+    """List the generator's scenario types with their ability group."""
+    from maple.scene.generator import SCENARIO_TYPES
+
+    for name, spec in SCENARIO_TYPES.items():
+        typer.echo(f"{name:<40} {spec.ability.value:<16} {spec.layout}")
+
+
+@scenes_app.command("import")
+def scenes_import(
+    path: Annotated[Path, typer.Argument(help="A scenario file / clip folder, or a folder of "
+                                              "them.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder for the scene files.")],
+    fmt: Annotated[str, typer.Option("--format", help="Source format: av2, womd or "
+                                                      "bench2drive.")],
+    file_format: Annotated[str, typer.Option("--file-format", help="json or json.gz.")
+                           ] = "json.gz",
+) -> None:
+    """Import real driving data (Argoverse 2, Waymo Open Motion, Bench2Drive) as scenes."""
+    from maple.data.importers import FORMATS, import_scenes
+    from maple.scene.io import save_scene
+    from maple.scene.summary import format_set_summary, scene_summary
+
+    if fmt not in FORMATS:
+        raise MapleInputError(f"unknown format {fmt!r} (allowed: {', '.join(FORMATS)})",
+                              field="--format")
+    if file_format not in ("json", "json.gz"):
+        raise MapleInputError(f"unknown file format {file_format!r} (allowed: json, json.gz)",
+                              field="--file-format")
+    scenes = import_scenes(fmt, path)
+    out.mkdir(parents=True, exist_ok=True)
+    summaries = []
+    for scene in _progress(scenes, len(scenes), "import"):
+        p = save_scene(scene, _scene_path(out, scene.meta.scene_id, file_format))
+        summaries.append(scene_summary(scene, _roles(scene)))
+        typer.echo(f"{scene.meta.scene_id} -> {p}")
+    typer.echo(format_set_summary(_write_set_summary(out, summaries)))
+
+
+@scenes_app.command("info")
+def scenes_info(
+    path: Annotated[Path, typer.Argument(help="A scene file or a folder of scene files.")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of text.")
+                       ] = False,
+) -> None:
+    """Agents by type and role, duration, map elements, scenario type and ability."""
+    from maple.scene.io import load_scene, scene_files
+    from maple.scene.summary import format_set_summary, format_summary, scene_summary, set_summary
+
+    files = scene_files(path)
+    if not files:
+        raise MapleInputError("no scene files (*.json, *.json.gz) found", source=path)
+    summaries = []
+    for f in files:
+        scene = load_scene(f)
+        summaries.append(scene_summary(scene, _roles(scene)))
+    if as_json:
+        doc = summaries[0] if len(summaries) == 1 and path.is_file() else {
+            "scenes": summaries, "summary": set_summary(summaries)}
+        typer.echo(json.dumps(doc, indent=2))
+        return
+    for s in summaries:
+        typer.echo(format_summary(s))
+        typer.echo("")
+    if len(summaries) > 1:
+        typer.echo(format_set_summary(set_summary(summaries)))
+
+
+@scenes_app.command("render")
+def scenes_render(
+    path: Annotated[Path, typer.Argument(help="A scene file.")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="PNG file to write.")
+                      ] = Path("scene.png"),
+    step: Annotated[int | None, typer.Option(
+        "--step", help="Time step to draw (default: the first training window's current "
+                       "frame).")] = None,
+    view: Annotated[str, typer.Option("--view", help="ego (window around the ego) or map "
+                                                     "(whole map).")] = "ego",
+    span: Annotated[float, typer.Option("--span", min=5.0, help="Window size in metres for "
+                                                                "--view ego.")] = 120.0,
+    size: Annotated[int, typer.Option("--size", min=64, max=8192, help="Image size in px.")
+                    ] = 1024,
+) -> None:
+    """Draw a scene top-down into a PNG for a quick look."""
+    from maple.scene.io import load_scene
+    from maple.scene.render import render_scene
+
+    if view not in ("ego", "map"):
+        raise MapleInputError(f"unknown view {view!r} (allowed: ego, map)", field="--view")
+    if output.suffix.lower() != ".png":
+        raise MapleInputError("output must be a .png file", source=output)
+    scene = load_scene(path)
+    if step is None:
+        step = _default_step(scene)
+    if not 0 <= step < scene.num_steps:
+        raise MapleInputError(f"step {step} out of range 0..{scene.num_steps - 1}",
+                              field="--step")
+    render_scene(scene, output, step=step, size=size, view=view, span=span,
+                 roles=_role_codes(scene, step))
+    typer.echo(f"wrote {output}")
+
+
+# --------------------------------------------------------------------------------------------
+# Roles as the training windows see them (ego / reactive / background / dropped).
+
+
+def _default_step(scene) -> int:
+    from maple.data.samples import valid_windows
+    from maple.data.config import SampleConfig
+
+    ts = valid_windows(scene, SampleConfig())
+    return int(ts[0]) if len(ts) else 0
+
+
+def _role_codes(scene, step: int):
+    from maple.data.samples import assign_roles
+    from maple.data.config import SampleConfig
+
+    return assign_roles(scene, step, SampleConfig())
+
+
+def _roles(scene):
+    import numpy as np
+
+    from maple.scene.render import ROLE_NAMES
+
+    codes = _role_codes(scene, _default_step(scene))
+    return np.array([ROLE_NAMES[int(c)] for c in codes], dtype=object)
+
+
+def main() -> None:
+    try:
+        app()
+    except MapleError as err:
+        _err(str(err))
+        sys.exit(2)
+    except KeyboardInterrupt:
+        _err("interrupted")
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,12 @@
+#!/usr/bin/env bash
+# The main job on the built-in generator, from a fresh clone: set up .venv, generate a scene
+# set and print its summary, inspect one scene and render it.
+# Usage: bash scripts/demo.sh [N_SCENES]   (outputs under out/)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+N=${1:-64}
+.venv/bin/maple scenes generate --n "$N" --seed 0 --out out/scenes
+first=$(ls out/scenes/*.json.gz | head -n 1)
+.venv/bin/maple scenes info "$first"
+.venv/bin/maple scenes render "$first" -o out/scene.png

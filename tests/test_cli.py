@@ -1,0 +1,81 @@
+"""The `maple` CLI as a user runs it: real processes, exit codes, no tracebacks."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from maple.scene.io import load_scene, save_scene
+from tests.helpers import tiny_scene
+
+
+def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "maple.cli", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=300)
+
+
+def test_info_on_malformed_file_exits_2_without_traceback(tmp_path) -> None:
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"schema": "maple.scene", "version": 1, "meta": {')
+    r = run("scenes", "info", str(bad))
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr
+    assert str(bad) in r.stderr and "not valid JSON" in r.stderr
+
+
+def test_info_on_wrong_version_names_field(tmp_path) -> None:
+    p = save_scene(tiny_scene(), tmp_path / "s.json")
+    doc = json.loads(p.read_text())
+    doc["version"] = 7
+    p.write_text(json.dumps(doc))
+    r = run("scenes", "info", str(p))
+    assert r.returncode == 2
+    assert "version" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_info_and_render_on_a_scene(tmp_path) -> None:
+    p = save_scene(tiny_scene(), tmp_path / "s.json.gz")
+    r = run("scenes", "info", str(p), "--json")
+    assert r.returncode == 0, r.stderr
+    info = json.loads(r.stdout)
+    assert info["agents"]["total"] == 4
+    assert info["agents"]["by_role"]["ego"] == 1
+    assert info["map"]["lanes"] == 2 and info["map"]["traffic_lights"] == 1
+    out = tmp_path / "s.png"
+    r = run("scenes", "render", str(p), "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_render_bad_step_is_a_clear_error(tmp_path) -> None:
+    p = save_scene(tiny_scene(), tmp_path / "s.json")
+    r = run("scenes", "render", str(p), "--step", "5000", "-o", str(tmp_path / "x.png"))
+    assert r.returncode == 2 and "--step" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_generate_unknown_type_lists_valid_ones(tmp_path) -> None:
+    r = run("scenes", "generate", "--types", "Nope", "--n", "1", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2
+    assert "Nope" in r.stderr and "HighwayCutIn" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.slow
+def test_generate_then_info(tmp_path) -> None:
+    out = tmp_path / "scenes"
+    r = run("scenes", "generate", "--n", "3", "--seed", "5", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    files = sorted(out.glob("*.json.gz"))
+    assert len(files) == 3
+    for f in files:
+        load_scene(f).validate()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["scenes"] == 3
+    assert "3 scenes" in r.stdout
+    r = run("scenes", "info", str(out))
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.count("scenario  ") == 3
