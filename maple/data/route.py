@@ -1,0 +1,373 @@
+"""Shared helpers of the real-data loaders: kinematics of logged tracks and the ego's route.
+
+Every loader (Argoverse 2, WOMD, Bench2Drive) turns logged positions into the same per-step
+``[x, y, yaw, speed, accel]`` states and derives the ego's route the same way:
+
+- :func:`signed_speed`: ``|v|`` signed by the alignment of the velocity with the heading
+  (negative when reversing).
+- :func:`velocity_from_positions`: finite differences of positions, only across valid
+  consecutive steps (for sources without a usable velocity, e.g. CARLA walkers).
+- :func:`accel_from_speed`: central differences of speed where both neighbours are valid, 0
+  elsewhere (edges of the log and of every valid run, isolated steps).
+- :func:`fill_invalid`: gives invalid steps the value of the nearest valid step, so that every
+  stored number is finite and plausible (read them through ``valid`` anyway).
+- :func:`ego_route`: the route polyline (the ego's valid positions, thinned), the lanes it drives
+  through in order (nearest lane per step, with hysteresis) and a navigation command per step.
+
+Navigation commands (CARLA ``RoadOption`` values, :class:`~maple.scene.types.Command`) are derived
+from the lanes the ego drives through. The command at step ``s`` looks ``lookahead`` metres ahead
+along the ego's own path, so that a turn is announced before the junction, as CARLA's
+``command_near`` is:
+
+- the first *turn lane* ahead gives LEFT / RIGHT (heading change of its centerline beyond
+  +-30 degrees) or STRAIGHT. Turn lanes are the intersection lanes; where a map flags no lane as
+  in an intersection (WOMD) a lane turning by more than 45 degrees over less than 50 m counts.
+- a move to a neighbour lane ahead gives CHANGELANELEFT / CHANGELANERIGHT: to the lane's
+  ``left_neighbor`` / ``right_neighbor``, or, where the map has no neighbours, to a parallel lane
+  that is neither a successor nor a predecessor (the side from the cross product).
+- otherwise LANEFOLLOW.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from maple.scene.types import Command, Lane, LaneType
+
+MAX_LANE_DISTANCE = 3.0  # m: farther than this from every lane, a step has no lane
+SWITCH_MARGIN = 0.5  # m: another lane must be this much closer before the ego "switches"
+HEADING_WEIGHT = 3.0  # m of cost per unit of (1 - cos(heading difference))
+TURN_ANGLE = np.deg2rad(30.0)  # heading change of a turn lane beyond which it is LEFT / RIGHT
+INFERRED_TURN_ANGLE = np.deg2rad(45.0)  # for maps without intersection flags
+INFERRED_TURN_MAX_LENGTH = 50.0  # m
+LOOKAHEAD = 15.0  # m along the ego's path for commands
+ROUTE_SPACING = 1.0  # m between consecutive route polyline points
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray:
+    """Angles wrapped to (-pi, pi]."""
+    a = np.asarray(a, dtype=np.float64)
+    w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi
+    return np.where(w == -np.pi, np.pi, w)
+
+
+def signed_speed(vx: np.ndarray, vy: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """``|v|`` with the sign of ``cos(angle(v) - yaw)``: negative when moving backwards."""
+    vx, vy, yaw = (np.asarray(v, dtype=np.float64) for v in (vx, vy, yaw))
+    along = vx * np.cos(yaw) + vy * np.sin(yaw)
+    return np.where(along < 0.0, -1.0, 1.0) * np.hypot(vx, vy)
+
+
+def velocity_from_positions(xy: np.ndarray, valid: np.ndarray, dt: float) -> np.ndarray:
+    """(S, 2) velocity from (S, 2) positions: central differences where both neighbours are
+    valid, one-sided where one is, zero for isolated valid steps and at invalid steps."""
+    xy = np.asarray(xy, dtype=np.float64)
+    valid = np.asarray(valid, dtype=bool)
+    S = len(valid)
+    vel = np.zeros((S, 2))
+    if S < 2:
+        return vel
+    prev_ok = np.zeros(S, bool)
+    next_ok = np.zeros(S, bool)
+    prev_ok[1:] = valid[1:] & valid[:-1]
+    next_ok[:-1] = valid[:-1] & valid[1:]
+    fwd = np.zeros((S, 2))
+    fwd[:-1] = (xy[1:] - xy[:-1]) / dt
+    bwd = np.zeros((S, 2))
+    bwd[1:] = (xy[1:] - xy[:-1]) / dt
+    both = prev_ok & next_ok
+    vel[both] = 0.5 * (fwd[both] + bwd[both])
+    only_next = next_ok & ~prev_ok
+    vel[only_next] = fwd[only_next]
+    only_prev = prev_ok & ~next_ok
+    vel[only_prev] = bwd[only_prev]
+    return vel
+
+
+def accel_from_speed(speed: np.ndarray, valid: np.ndarray, dt: float) -> np.ndarray:
+    """(S,) acceleration: ``(v[s+1] - v[s-1]) / (2 dt)`` where steps s-1, s, s+1 are all valid,
+    0 elsewhere (log edges, the first and last step of every valid run, invalid steps)."""
+    speed = np.asarray(speed, dtype=np.float64)
+    valid = np.asarray(valid, dtype=bool)
+    acc = np.zeros(len(speed))
+    if len(speed) < 3:
+        return acc
+    ok = valid[1:-1] & valid[:-2] & valid[2:]
+    acc[1:-1] = np.where(ok, (speed[2:] - speed[:-2]) / (2.0 * dt), 0.0)
+    return acc
+
+
+def fill_invalid(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Copy of ``values`` (S, ...) where each invalid step holds its nearest valid step's value
+    (the earlier one on a tie); unchanged when no step is valid."""
+    values = np.array(values, dtype=np.float64)
+    valid = np.asarray(valid, dtype=bool)
+    idx = np.flatnonzero(valid)
+    if len(idx) == 0 or len(idx) == len(valid):
+        return values
+    steps = np.arange(len(valid))
+    pos = np.searchsorted(idx, steps).clip(1, len(idx) - 1)
+    left, right = idx[pos - 1], idx[pos]
+    nearest = np.where(np.abs(steps - left) <= np.abs(right - steps), left, right)
+    nearest = np.where(steps < idx[0], idx[0], np.where(steps > idx[-1], idx[-1], nearest))
+    return values[nearest]
+
+
+def thin_polyline(points: np.ndarray, spacing: float = ROUTE_SPACING) -> np.ndarray:
+    """Keeps the first point, every point at least ``spacing`` from the last kept one, and the
+    last point (if it differs from the last kept one)."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if len(pts) <= 1:
+        return pts.copy()
+    kept = [pts[0]]
+    for p in pts[1:]:
+        if np.hypot(*(p - kept[-1])) >= spacing:
+            kept.append(p)
+    if np.hypot(*(pts[-1] - kept[-1])) > 1e-6:
+        kept.append(pts[-1])
+    return np.array(kept)
+
+
+def dedupe_points(points: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+    """Drops consecutive repeated points of a (P, 2) polyline."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if len(pts) <= 1:
+        return pts.copy()
+    keep = np.ones(len(pts), bool)
+    keep[1:] = np.hypot(*(np.diff(pts, axis=0).T)) > eps
+    return pts[keep]
+
+
+def polyline_heading(points: np.ndarray) -> tuple[float, float]:
+    """Heading (rad) of the first and of the last segment of a polyline with >= 2 points."""
+    d0 = points[1] - points[0]
+    d1 = points[-1] - points[-2]
+    return float(np.arctan2(d0[1], d0[0])), float(np.arctan2(d1[1], d1[0]))
+
+
+def polyline_length(points: np.ndarray) -> float:
+    return float(np.hypot(*np.diff(points, axis=0).T).sum()) if len(points) > 1 else 0.0
+
+
+# --------------------------------------------------------------------------------------------
+# Lane matching
+
+
+@dataclass
+class _Segments:
+    """All centerline segments of a lane list, flattened: ``a``, ``b`` (M, 2), ``lane`` (M,)."""
+
+    a: np.ndarray
+    b: np.ndarray
+    lane: np.ndarray
+    heading: np.ndarray
+    num_lanes: int
+
+    @staticmethod
+    def of(lanes: list[Lane]) -> _Segments:
+        a, b, owner = [], [], []
+        for i, lane in enumerate(lanes):
+            c = np.asarray(lane.centerline, dtype=np.float64)
+            if len(c) < 2:
+                continue
+            a.append(c[:-1])
+            b.append(c[1:])
+            owner.append(np.full(len(c) - 1, i))
+        if not a:
+            z = np.zeros((0, 2))
+            return _Segments(z, z, np.zeros(0, int), np.zeros(0), len(lanes))
+        A, B = np.concatenate(a), np.concatenate(b)
+        d = B - A
+        return _Segments(A, B, np.concatenate(owner), np.arctan2(d[:, 1], d[:, 0]), len(lanes))
+
+    def lane_costs(self, p: np.ndarray, yaw: float) -> np.ndarray:
+        """(L,) cost of each lane for a vehicle at ``p`` heading ``yaw``: distance to the
+        centerline plus a heading penalty; inf for lanes running against ``yaw``."""
+        costs = np.full(self.num_lanes, np.inf)
+        if len(self.a) == 0:
+            return costs
+        d = self.b - self.a
+        den = np.maximum((d * d).sum(axis=1), 1e-12)
+        t = np.clip(((p - self.a) * d).sum(axis=1) / den, 0.0, 1.0)
+        dist = np.hypot(*(self.a + t[:, None] * d - p).T)
+        cosd = np.cos(self.heading - yaw)
+        seg_cost = np.where(cosd > 0.0, dist + HEADING_WEIGHT * (1.0 - cosd), np.inf)
+        np.minimum.at(costs, self.lane, seg_cost)
+        return costs
+
+
+def lane_per_step(xy: np.ndarray, yaw: np.ndarray, valid: np.ndarray,
+                  lanes: list[Lane]) -> list[int | None]:
+    """The lane id the ego is on at each step (None where invalid or off every lane).
+
+    Bike lanes are ignored when the map has other lanes. The ego keeps its lane until another
+    lane is :data:`SWITCH_MARGIN` closer (or the current one is farther than
+    :data:`MAX_LANE_DISTANCE`); a lane held only until a sibling (a lane with the same
+    predecessor) proves the right branch is relabelled as that sibling.
+    """
+    usable = [ln for ln in lanes if ln.lane_type != LaneType.BIKE] or list(lanes)
+    S = len(valid)
+    out: list[int | None] = [None] * S
+    if not usable:
+        return out
+    segs = _Segments.of(usable)
+    ids = [ln.id for ln in usable]
+    current: int | None = None
+    for s in range(S):
+        if not valid[s]:
+            continue
+        costs = segs.lane_costs(np.asarray(xy[s], dtype=np.float64), float(yaw[s]))
+        best = int(np.argmin(costs))
+        if not np.isfinite(costs[best]) or costs[best] > MAX_LANE_DISTANCE:
+            current = None
+            continue
+        if current is None or costs[current] > MAX_LANE_DISTANCE or \
+                costs[best] < costs[current] - SWITCH_MARGIN:
+            current = best
+        out[s] = ids[current]
+    return _relabel_false_branches(out, {ln.id: ln for ln in usable})
+
+
+def _runs(seq: list[int | None]) -> list[tuple[int | None, int, int]]:
+    """(value, start, stop) of consecutive equal values."""
+    runs: list[tuple[int | None, int, int]] = []
+    for s, v in enumerate(seq):
+        if runs and runs[-1][0] == v:
+            runs[-1] = (v, runs[-1][1], s + 1)
+        else:
+            runs.append((v, s, s + 1))
+    return runs
+
+
+def _relabel_false_branches(seq: list[int | None], by_id: dict[int, Lane]) -> list[int | None]:
+    out = list(seq)
+    runs = [r for r in _runs(seq) if r[0] is not None]
+    for k in range(len(runs) - 1):
+        x, y = runs[k][0], runs[k + 1][0]
+        lx, ly = by_id[x], by_id[y]
+        if y in lx.successors or x in ly.predecessors:
+            continue
+        siblings = bool(set(lx.predecessors) & set(ly.predecessors))
+        if siblings and runs[k][2] == runs[k + 1][1]:
+            for s in range(runs[k][1], runs[k][2]):
+                out[s] = y
+    return out
+
+
+def dedupe(seq: list[int | None]) -> list[int]:
+    """Lane ids in order of driving, consecutive repeats and gaps removed."""
+    out: list[int] = []
+    for v in seq:
+        if v is not None and (not out or out[-1] != v):
+            out.append(v)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Commands
+
+
+def turn_command(lane: Lane) -> Command:
+    """LEFT / RIGHT / STRAIGHT from the heading change along a lane's centerline."""
+    h0, h1 = polyline_heading(np.asarray(lane.centerline, dtype=np.float64))
+    turn = float(wrap_angle(h1 - h0))
+    if turn > TURN_ANGLE:
+        return Command.LEFT
+    if turn < -TURN_ANGLE:
+        return Command.RIGHT
+    return Command.STRAIGHT
+
+
+def _is_turn_lane(lane: Lane, flags_known: bool) -> bool:
+    if flags_known:
+        return bool(lane.is_intersection)
+    c = np.asarray(lane.centerline, dtype=np.float64)
+    h0, h1 = polyline_heading(c)
+    return abs(float(wrap_angle(h1 - h0))) > INFERRED_TURN_ANGLE and \
+        polyline_length(c) < INFERRED_TURN_MAX_LENGTH
+
+
+def _lane_change(a: Lane, b: Lane) -> Command | None:
+    """CHANGELANELEFT / RIGHT when moving from lane ``a`` to lane ``b`` is a lane change."""
+    if a.left_neighbor == b.id or b.right_neighbor == a.id:
+        return Command.CHANGELANELEFT
+    if a.right_neighbor == b.id or b.left_neighbor == a.id:
+        return Command.CHANGELANERIGHT
+    if b.id in a.successors or a.id in b.successors or b.id in a.predecessors:
+        return None
+    if a.left_neighbor is not None or a.right_neighbor is not None:
+        return None  # the map knows a's neighbours and b is not one of them
+    ca, cb = (np.asarray(x.centerline, dtype=np.float64) for x in (a, b))
+    ha, _ = polyline_heading(ca)
+    hb, _ = polyline_heading(cb)
+    if np.cos(ha - hb) < np.cos(np.deg2rad(30.0)):
+        return None
+    # side of b's nearest point relative to a's direction there
+    d2 = ((ca[:, None, :] - cb[None, :, :]) ** 2).sum(-1)
+    i, j = np.unravel_index(int(np.argmin(d2)), d2.shape)
+    i = min(i, len(ca) - 2)
+    da = ca[i + 1] - ca[i]
+    off = cb[j] - ca[i]
+    gap = float(np.sqrt(d2.min()))
+    if gap < 1.0 or gap > 6.0:
+        return None
+    cross = da[0] * off[1] - da[1] * off[0]
+    return Command.CHANGELANELEFT if cross > 0 else Command.CHANGELANERIGHT
+
+
+def commands_from_lanes(xy: np.ndarray, valid: np.ndarray, lane_steps: list[int | None],
+                        lanes: list[Lane], lookahead: float = LOOKAHEAD) -> np.ndarray:
+    """(S,) int8 commands from the per-step lanes of the ego (see the module docstring)."""
+    S = len(valid)
+    by_id = {ln.id: ln for ln in lanes}
+    flags_known = any(ln.is_intersection for ln in lanes)
+    event: list[Command | None] = [None] * S
+    prev: int | None = None
+    for s in range(S):
+        cur = lane_steps[s]
+        if cur is None:
+            continue
+        lane = by_id[cur]
+        if _is_turn_lane(lane, flags_known):
+            event[s] = turn_command(lane)
+        elif prev is not None and prev != cur:
+            event[s] = _lane_change(by_id[prev], lane)
+        prev = cur
+    xy = np.asarray(xy, dtype=np.float64)
+    step_len = np.zeros(S)
+    ok = np.asarray(valid[1:], bool) & np.asarray(valid[:-1], bool)
+    step_len[1:] = np.where(ok, np.hypot(*(xy[1:] - xy[:-1]).T), 0.0)
+    along = np.cumsum(step_len)
+    cmds = np.full(S, int(Command.LANEFOLLOW), np.int8)
+    for s in range(S):
+        for k in range(s, S):
+            if along[k] - along[s] > lookahead:
+                break
+            if event[k] is not None:
+                cmds[s] = int(event[k])
+                break
+    return cmds
+
+
+@dataclass
+class EgoRoute:
+    """The ego's route: ``route`` (P, 2) polyline, ``route_lanes`` lane ids in driving order,
+    ``commands`` (S,) int8 :class:`~maple.scene.types.Command`, ``lane_steps`` lane per step."""
+
+    route: np.ndarray
+    route_lanes: list[int]
+    commands: np.ndarray
+    lane_steps: list[int | None]
+
+
+def ego_route(xy: np.ndarray, yaw: np.ndarray, valid: np.ndarray, lanes: list[Lane],
+              spacing: float = ROUTE_SPACING, lookahead: float = LOOKAHEAD) -> EgoRoute:
+    """Route polyline, lane sequence and commands from the ego's logged path on a lane map."""
+    valid = np.asarray(valid, dtype=bool)
+    xy = np.asarray(xy, dtype=np.float64)
+    route = thin_polyline(xy[valid], spacing)
+    steps = lane_per_step(xy, np.asarray(yaw, dtype=np.float64), valid, lanes)
+    cmds = commands_from_lanes(xy, valid, steps, lanes, lookahead)
+    return EgoRoute(route=route, route_lanes=dedupe(steps), commands=cmds, lane_steps=steps)
