@@ -22,9 +22,9 @@ Agents
     cyclist            cyclist      2.0 x 0.8
     motorcyclist       cyclist      2.2 x 0.9
     riderless_bicycle  cyclist      1.8 x 0.6 (a parked bicycle, usually still)
-    static             car          1.0 x 1.0 (a static obstacle of unknown size;
+    static             static       1.0 x 1.0 (a static obstacle of unknown size;
                                     kept so that planners must avoid it)
-    construction       car          1.0 x 1.0 (same)
+    construction       static       1.0 x 1.0 (same)
     background         dropped      (far, low-quality detections)
     unknown / other    dropped      (no class to give them)
     ================== ============ ==============================================
@@ -79,8 +79,8 @@ AGENT_TYPES: dict[str, tuple[AgentType, float, float]] = {
     "cyclist": (AgentType.CYCLIST, 2.0, 0.8),
     "motorcyclist": (AgentType.CYCLIST, 2.2, 0.9),
     "riderless_bicycle": (AgentType.CYCLIST, 1.8, 0.6),
-    "static": (AgentType.CAR, 1.0, 1.0),
-    "construction": (AgentType.CAR, 1.0, 1.0),
+    "static": (AgentType.STATIC, 1.0, 1.0),
+    "construction": (AgentType.STATIC, 1.0, 1.0),
 }
 
 LANE_TYPES = {"VEHICLE": LaneType.VEHICLE, "BIKE": LaneType.BIKE, "BUS": LaneType.BUS}

@@ -31,12 +31,18 @@ STATE_FEATURES = ("x", "y", "yaw", "speed", "accel")
 
 
 class AgentType(enum.IntEnum):
-    """Agent class (the paper's <TYPE> token)."""
+    """Agent class (the paper's <TYPE> token: car, truck, pedestrian, cyclist).
+
+    STATIC extends the paper's four classes for obstacles that are not road users (cones,
+    barriers, debris, AV2 ``static`` / ``construction`` objects): Bench2Drive scores a collision
+    with them as a static collision (0.65), not a vehicle one.
+    """
 
     CAR = 0
     TRUCK = 1
     PEDESTRIAN = 2
     CYCLIST = 3
+    STATIC = 4
 
 
 class Behavior(enum.IntEnum):

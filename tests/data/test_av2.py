@@ -43,8 +43,9 @@ def test_real_sample_facts(scene):
     # 58 tracks, 2 of them background (dropped)
     assert scene.agents.num_agents == 56
     counts = collections.Counter(scene.agents.types.tolist())
-    assert counts == {int(AgentType.CAR): 40, int(AgentType.PEDESTRIAN): 12,
-                      int(AgentType.CYCLIST): 4}
+    # README: 32 vehicles, 8 static objects, 12 pedestrians, 4 riderless bicycles
+    assert counts == {int(AgentType.CAR): 32, int(AgentType.STATIC): 8,
+                      int(AgentType.PEDESTRIAN): 12, int(AgentType.CYCLIST): 4}
     lanes = scene.map.lanes
     assert len(lanes) == 71
     assert sum(ln.lane_type == LaneType.VEHICLE for ln in lanes) == 34
