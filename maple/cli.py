@@ -200,18 +200,30 @@ def scenes_render(
 
 
 def _default_step(scene) -> int:
-    from maple.data.samples import valid_windows
     from maple.data.config import SampleConfig
+    from maple.data.samples import valid_windows
 
     ts = valid_windows(scene, SampleConfig())
     return int(ts[0]) if len(ts) else 0
 
 
 def _role_codes(scene, step: int):
-    from maple.data.samples import assign_roles
-    from maple.data.config import SampleConfig
+    """ROLE_* code per scene agent at ``step``, as the sample window at ``step`` assigns them."""
+    import numpy as np
 
-    return assign_roles(scene, step, SampleConfig())
+    from maple.data.config import SampleConfig
+    from maple.data.samples import select_agents
+    from maple.scene.render import ROLE_BACKGROUND, ROLE_DROPPED, ROLE_EGO, ROLE_REACTIVE
+
+    cfg = SampleConfig()
+    slots = select_agents(scene, step, cfg)
+    codes = np.full(scene.agents.num_agents, ROLE_DROPPED, dtype=np.int64)
+    for slot, idx in enumerate(slots.tolist()):
+        if idx < 0:
+            continue
+        codes[idx] = (ROLE_EGO if slot == 0 else ROLE_REACTIVE if slot <= cfg.num_reactive
+                      else ROLE_BACKGROUND)
+    return codes
 
 
 def _roles(scene):

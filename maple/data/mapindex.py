@@ -1,0 +1,287 @@
+"""A per-scene map index: lanes cut into fixed-size segments, nearest-lane lookup for many points.
+
+Built once per (scene map, config) and cached by :mod:`maple.data.samples`. Everything here is in
+the scene's world frame; samples transform into their ego frame.
+
+- Lanes are split into ``ceil(L / segment_length)`` equal pieces by arc length; each piece is
+  resampled to ``segment_points`` evenly spaced points. A piece is one map token (its *segment*).
+  Road edges are split the same way.
+- For lookups, every lane is also resampled densely (<= 1 m spacing) into a k-d tree of points
+  carrying (lane, arc position, heading). :meth:`MapIndex.locate` answers "which lane segment is
+  this point on" for thousands of points at once: the nearest dense lane point within
+  ``lane_match_distance`` whose heading agrees within ``lane_match_heading`` (heading check
+  skipped where asked, e.g. pedestrians).
+- Traffic control per lane: the first traffic light listing the lane (its stop point projected
+  onto the lane gives the stop arc position) and the first stop sign listing it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from maple.data.config import SampleConfig
+from maple.scene.types import SceneMap
+
+DENSE_SPACING = 1.0  # metres between lookup points along a lane
+
+
+def arclength(pts: np.ndarray) -> np.ndarray:
+    """Cumulative arc length (P,) of a polyline (P, 2), starting at 0."""
+    if len(pts) == 0:
+        return np.zeros(0)
+    d = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(d)])
+
+
+def interp_polyline(pts: np.ndarray, s: np.ndarray, cum: np.ndarray | None = None) -> np.ndarray:
+    """Points (..., 2) at arc positions ``s`` (...) along ``pts`` (P, 2).
+
+    Positions before 0 or past the end extrapolate along the first / last segment's direction,
+    so the result is always a straight continuation of the line. A degenerate polyline (zero
+    length) returns its first point everywhere.
+    """
+    cum = arclength(pts) if cum is None else cum
+    s = np.asarray(s, dtype=np.float64)
+    total = cum[-1] if len(cum) else 0.0
+    if len(pts) < 2 or total <= 1e-9:
+        return np.broadcast_to(pts[0], (*s.shape, 2)).copy()
+    # drop zero-length pieces so np.interp sees increasing abscissae
+    keep = np.concatenate([[True], np.diff(cum) > 1e-9])
+    p, c = pts[keep], cum[keep]
+    out = np.stack([np.interp(s, c, p[:, 0]), np.interp(s, c, p[:, 1])], axis=-1)
+    d0 = (p[1] - p[0]) / (c[1] - c[0])
+    d1 = (p[-1] - p[-2]) / (c[-1] - c[-2])
+    lo, hi = s < 0.0, s > c[-1]
+    if np.any(lo):
+        out[lo] = p[0] + s[lo, None] * d0
+    if np.any(hi):
+        out[hi] = p[-1] + (s[hi, None] - c[-1]) * d1
+    return out
+
+
+def resample(pts: np.ndarray, n: int) -> np.ndarray:
+    """``n`` points evenly spaced by arc length along ``pts`` (P, 2), ends included."""
+    cum = arclength(pts)
+    return interp_polyline(pts, np.linspace(0.0, cum[-1] if len(cum) else 0.0, n), cum)
+
+
+def split_polyline(pts: np.ndarray, max_len: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Cut ``pts`` into equal pieces at most ``max_len`` long, each resampled to ``n`` points.
+
+    Returns ``(pieces (K, n, 2), starts (K + 1,))`` where ``starts`` are the arc positions of the
+    cuts (0 and the total length included).
+    """
+    cum = arclength(pts)
+    total = float(cum[-1]) if len(cum) else 0.0
+    k = max(1, math.ceil(total / max_len - 1e-9))
+    starts = np.linspace(0.0, total, k + 1)
+    s = starts[:-1, None] + (starts[1:] - starts[:-1])[:, None] * np.linspace(0.0, 1.0, n)
+    return interp_polyline(pts, s, cum), starts
+
+
+def project_point(pts: np.ndarray, q: np.ndarray, cum: np.ndarray | None = None
+                  ) -> tuple[float, float]:
+    """(arc position, distance) of the closest point of polyline ``pts`` (P, 2) to ``q`` (2,).
+
+    ``cum`` is ``arclength(pts)`` when the caller has it cached."""
+    a, b = pts[:-1], pts[1:]
+    ab = b - a
+    den = np.maximum((ab**2).sum(1), 1e-12)
+    u = np.clip(((q - a) * ab).sum(1) / den, 0.0, 1.0)
+    proj = a + u[:, None] * ab
+    d = np.linalg.norm(proj - q, axis=1)
+    i = int(np.argmin(d))
+    cum = arclength(pts) if cum is None else cum
+    return float(cum[i] + u[i] * math.sqrt(den[i])), float(d[i])
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Angles wrapped to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+
+
+@dataclass
+class MapIndex:
+    """Lane segments, road-edge pieces and a point index of one scene map (world frame).
+
+    Shapes: Ns segments of P points; Nl lanes; Ne edge pieces; L traffic lights; S scene steps.
+    ``seg_points``/``seg_left``/``seg_right`` (Ns, P, 2); ``seg_lane`` (Ns,) lane position in
+    ``map.lanes``; ``seg_lane_id``, ``seg_type``, ``seg_intersection``, ``seg_has_bounds``,
+    ``seg_light`` (light position or -1), ``seg_stop_sign`` (Ns,); ``lane_seg_start``,
+    ``lane_num_segs``, ``lane_length``, ``lane_light``, ``lane_light_s``, ``lane_sign_s`` (Nl,)
+    (arc positions of the stop points; NaN where none); ``light_states`` (L, S) LightState;
+    ``edge_points`` (Ne, P, 2).
+    """
+
+    seg_points: np.ndarray
+    seg_left: np.ndarray
+    seg_right: np.ndarray
+    seg_has_bounds: np.ndarray
+    seg_lane: np.ndarray
+    seg_lane_id: np.ndarray
+    seg_type: np.ndarray
+    seg_intersection: np.ndarray
+    seg_light: np.ndarray
+    seg_stop_sign: np.ndarray
+    lane_seg_start: np.ndarray
+    lane_num_segs: np.ndarray
+    lane_length: np.ndarray
+    lane_light: np.ndarray
+    lane_light_s: np.ndarray
+    lane_sign_s: np.ndarray
+    light_states: np.ndarray
+    edge_points: np.ndarray
+    pt_lane: np.ndarray
+    pt_s: np.ndarray
+    pt_heading: np.ndarray
+    tree: cKDTree | None
+    match_distance: float
+    match_heading: float
+
+    @property
+    def num_segments(self) -> int:
+        return int(self.seg_points.shape[0])
+
+    @staticmethod
+    def build(m: SceneMap, config: SampleConfig, num_steps: int) -> MapIndex:
+        P = config.segment_points
+        pieces, lefts, rights, has_b, seg_lane = [], [], [], [], []
+        seg_start, seg_count, lengths = [], [], []
+        pt_xy, pt_lane, pt_s, pt_head = [], [], [], []
+        for li, lane in enumerate(m.lanes):
+            c = lane.centerline
+            cum = arclength(c)
+            total = float(cum[-1])
+            segs, starts = split_polyline(c, config.segment_length, P)
+            seg_start.append(len(pieces))
+            seg_count.append(len(segs))
+            lengths.append(total)
+            ok = len(lane.left_boundary) >= 2 and len(lane.right_boundary) >= 2
+            frac = (starts[:-1, None] + (starts[1:] - starts[:-1])[:, None]
+                    * np.linspace(0, 1, P)) / max(total, 1e-9)
+            for k in range(len(segs)):
+                pieces.append(segs[k])
+                seg_lane.append(li)
+                has_b.append(ok)
+                if ok:
+                    lb, rb = lane.left_boundary, lane.right_boundary
+                    lefts.append(interp_polyline(lb, frac[k] * arclength(lb)[-1]))
+                    rights.append(interp_polyline(rb, frac[k] * arclength(rb)[-1]))
+                else:
+                    lefts.append(segs[k].copy())
+                    rights.append(segs[k].copy())
+            n = max(2, math.ceil(total / DENSE_SPACING) + 1)
+            s = np.linspace(0.0, total, n)
+            xy = interp_polyline(c, s, cum)
+            d = interp_polyline(c, np.minimum(s + 0.5, total + 0.5), cum) - interp_polyline(
+                c, s - 0.5, cum)
+            pt_xy.append(xy)
+            pt_lane.append(np.full(n, li))
+            pt_s.append(s)
+            pt_head.append(np.arctan2(d[:, 1], d[:, 0]))
+
+        Nl, S = len(m.lanes), num_steps
+        lane_pos = m.lane_index()
+        lane_light = np.full(Nl, -1, np.int64)
+        lane_light_s = np.full(Nl, np.nan)
+        lane_sign_s = np.full(Nl, np.nan)
+        for i, tl in enumerate(m.traffic_lights):
+            for lid in tl.lane_ids:
+                j = lane_pos[lid]
+                if lane_light[j] < 0:
+                    lane_light[j] = i
+                    lane_light_s[j] = project_point(m.lanes[j].centerline, tl.stop_point)[0]
+        for ss in m.stop_signs:
+            for lid in ss.lane_ids:
+                j = lane_pos[lid]
+                if np.isnan(lane_sign_s[j]):
+                    lane_sign_s[j] = project_point(m.lanes[j].centerline, ss.position)[0]
+        light_states = (np.stack([tl.states for tl in m.traffic_lights]).astype(np.int64)
+                        if m.traffic_lights else np.zeros((0, S), np.int64))
+
+        edges = [split_polyline(e, config.segment_length, P)[0] for e in m.road_edges
+                 if len(e) >= 2]
+        seg_lane_arr = np.asarray(seg_lane, np.int64)
+        ptxy = np.concatenate(pt_xy) if pt_xy else np.zeros((0, 2))
+        return MapIndex(
+            seg_points=np.asarray(pieces, np.float64).reshape(-1, P, 2),
+            seg_left=np.asarray(lefts, np.float64).reshape(-1, P, 2),
+            seg_right=np.asarray(rights, np.float64).reshape(-1, P, 2),
+            seg_has_bounds=np.asarray(has_b, bool),
+            seg_lane=seg_lane_arr,
+            seg_lane_id=np.asarray([m.lanes[i].id for i in seg_lane], np.int64),
+            seg_type=np.asarray([int(m.lanes[i].lane_type) for i in seg_lane], np.int64),
+            seg_intersection=np.asarray([m.lanes[i].is_intersection for i in seg_lane], bool),
+            seg_light=lane_light[seg_lane_arr] if Nl else np.zeros(0, np.int64),
+            seg_stop_sign=~np.isnan(lane_sign_s[seg_lane_arr]) if Nl else np.zeros(0, bool),
+            lane_seg_start=np.asarray(seg_start, np.int64),
+            lane_num_segs=np.asarray(seg_count, np.int64),
+            lane_length=np.asarray(lengths, np.float64),
+            lane_light=lane_light,
+            lane_light_s=lane_light_s,
+            lane_sign_s=lane_sign_s,
+            light_states=light_states,
+            edge_points=(np.concatenate(edges) if edges else np.zeros((0, P, 2))),
+            pt_lane=np.concatenate(pt_lane) if pt_lane else np.zeros(0, np.int64),
+            pt_s=np.concatenate(pt_s) if pt_s else np.zeros(0),
+            pt_heading=np.concatenate(pt_head) if pt_head else np.zeros(0),
+            tree=cKDTree(ptxy) if len(ptxy) else None,
+            match_distance=config.lane_match_distance,
+            match_heading=config.lane_match_heading,
+        )
+
+    def locate(self, xy: np.ndarray, yaw: np.ndarray, check_heading: np.ndarray,
+               k: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Lane, arc position and lane segment of many points at once.
+
+        ``xy`` (N, 2) world, ``yaw`` (N,), ``check_heading`` (N,) bool. Returns ``lane`` (N,)
+        int64 (lane position, -1: on no lane), ``s`` (N,) arc position along that lane (0 where
+        none) and ``seg`` (N,) int64 global segment index (-1 where none).
+        """
+        N = len(xy)
+        lane = np.full(N, -1, np.int64)
+        s = np.zeros(N)
+        seg = np.full(N, -1, np.int64)
+        if self.tree is None or N == 0:
+            return lane, s, seg
+        k = min(k, self.tree.n)
+        dist, idx = self.tree.query(xy, k=k, distance_upper_bound=self.match_distance)
+        dist, idx = dist.reshape(N, k), idx.reshape(N, k)
+        found = np.isfinite(dist)
+        idx_safe = np.where(found, idx, 0)
+        dh = np.abs(wrap_angle(self.pt_heading[idx_safe] - yaw[:, None]))
+        ok = found & ((dh < self.match_heading) | ~check_heading[:, None])
+        first = np.argmax(ok, axis=1)  # nearest acceptable (query results are sorted)
+        hit = ok[np.arange(N), first]
+        p = idx_safe[np.arange(N), first]
+        lane[hit] = self.pt_lane[p[hit]]
+        s[hit] = self.pt_s[p[hit]]
+        L = lane[hit]
+        seg_len = self.lane_length[L] / self.lane_num_segs[L]
+        within = np.minimum((s[hit] / np.maximum(seg_len, 1e-9)).astype(np.int64),
+                            self.lane_num_segs[L] - 1)
+        seg[hit] = self.lane_seg_start[L] + within
+        return lane, s, seg
+
+    def nearby_segments(self, center: np.ndarray, radius: float, max_n: int) -> np.ndarray:
+        """Segment indices (<= max_n,) with a point within ``radius`` of ``center``, nearest
+        first."""
+        if self.num_segments == 0:
+            return np.zeros(0, np.int64)
+        d = np.sqrt(((self.seg_points - center) ** 2).sum(-1)).min(-1)
+        cand = np.flatnonzero(d <= radius)
+        # millimetre-rounded distances, ties by index: an order that survives rigid motions
+        return cand[np.argsort(np.round(d[cand], 3), kind="stable")][:max_n]
+
+    def nearby_edges(self, center: np.ndarray, radius: float, max_n: int) -> np.ndarray:
+        """Road-edge piece indices (<= max_n,) within ``radius`` of ``center``, nearest first."""
+        if len(self.edge_points) == 0:
+            return np.zeros(0, np.int64)
+        d = np.sqrt(((self.edge_points - center) ** 2).sum(-1)).min(-1)
+        cand = np.flatnonzero(d <= radius)
+        # millimetre-rounded distances, ties by index: an order that survives rigid motions
+        return cand[np.argsort(np.round(d[cand], 3), kind="stable")][:max_n]
