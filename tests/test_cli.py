@@ -79,3 +79,48 @@ def test_generate_then_info(tmp_path) -> None:
     r = run("scenes", "info", str(out))
     assert r.returncode == 0, r.stderr
     assert r.stdout.count("scenario  ") == 3
+
+
+REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+needs_real = pytest.mark.skipif(not REAL.is_dir(),
+                                reason=f"real samples not found under {REAL}")
+
+
+@needs_real
+@pytest.mark.parametrize("fmt,sub,agents", [("av2", "av2", 56), ("womd", "womd", 62)])
+def test_import_real_then_info_and_render(tmp_path, fmt, sub, agents) -> None:
+    out = tmp_path / fmt
+    r = run("scenes", "import", "--format", fmt, str(REAL / sub), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    (scene_file,) = sorted(out.glob("*.json.gz"))
+    r = run("scenes", "info", str(scene_file), "--json")
+    assert r.returncode == 0, r.stderr
+    info = json.loads(r.stdout)
+    assert info["source"] == fmt and info["agents"]["total"] == agents
+    assert info["agents"]["by_role"]["ego"] == 1 and info["agents"]["by_role"]["reactive"] == 8
+    png = tmp_path / f"{fmt}.png"
+    r = run("scenes", "render", str(scene_file), "-o", str(png), "--size", "256")
+    assert r.returncode == 0, r.stderr
+    assert png.stat().st_size > 1000
+
+
+def test_import_bench2drive_clip(tmp_path) -> None:
+    from tests.data.b2d_fixture import write_clip
+
+    clip = write_clip(tmp_path / "clips", num_frames=20)
+    out = tmp_path / "b2d"
+    r = run("scenes", "import", "--format", "bench2drive", str(clip), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    (scene_file,) = sorted(out.glob("*.json.gz"))
+    scene = load_scene(scene_file)
+    assert scene.meta.source == "bench2drive" and scene.num_steps == 20
+    r = run("scenes", "render", str(scene_file), "-o", str(tmp_path / "b.png"), "--size", "256")
+    assert r.returncode == 0, r.stderr
+
+
+def test_import_unknown_format_and_bad_path(tmp_path) -> None:
+    r = run("scenes", "import", "--format", "nuscenes", str(tmp_path), "--out", str(tmp_path))
+    assert r.returncode == 2 and "nuscenes" in r.stderr and "av2" in r.stderr
+    r = run("scenes", "import", "--format", "womd", str(tmp_path / "missing"), "--out",
+            str(tmp_path / "o"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
