@@ -3,7 +3,8 @@
 File layout (``schema = "maple.scene"``, ``version = 1``)::
 
     {"schema": "maple.scene", "version": 1,
-     "meta":   {"scene_id", "source", "scenario_type", "ability", "description", "seed", "dt", "town"},
+     "meta":   {"scene_id", "source", "scenario_type", "ability", "description", "seed", "dt",
+                "town"},
      "map":    {"lanes": [{"id", "type", "centerline", "left_boundary", "right_boundary",
                            "successors", "predecessors", "left_neighbor", "right_neighbor",
                            "is_intersection", "speed_limit"}],

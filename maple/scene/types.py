@@ -367,7 +367,8 @@ def _check_finite(arr: np.ndarray, fieldname: str) -> None:
 
 def _check_polyline(arr, fieldname: str, min_points: int = 0) -> None:
     if not isinstance(arr, np.ndarray) or arr.ndim != 2 or arr.shape[1] != 2:
-        _fail(fieldname, f"expected an array of shape (P, 2), got {getattr(arr, 'shape', type(arr))}")
+        got = getattr(arr, "shape", type(arr).__name__)
+        _fail(fieldname, f"expected an array of shape (P, 2), got {got}")
     if arr.shape[0] < min_points:
         _fail(fieldname, f"needs at least {min_points} points, got {arr.shape[0]}")
     _check_finite(arr, fieldname)
