@@ -45,8 +45,6 @@ Route
 
 from __future__ import annotations
 
-import json
-import math
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +54,7 @@ import pyarrow.parquet as pq
 
 from maple.data import route as rt
 from maple.errors import SceneFormatError
+from maple.scene.fields import FILE_NOT_FOUND, FieldReader, read_json
 from maple.scene.types import (
     DT,
     Ability,
@@ -276,42 +275,19 @@ def _agents(cols: dict[str, np.ndarray], path: Path
 # Map
 
 
-def _fail(path: Path, field: str, reason: str) -> SceneFormatError:
-    return SceneFormatError(reason, source=path, field=field)
-
-
-def _reject_constant(name: str) -> float:
-    raise ValueError(f"non-finite number {name}")
-
-
-def _read_json(path: Path) -> Any:
+def _read_map_json(path: Path) -> Any:
     try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise SceneFormatError("missing map file (not found)", source=path) from None
-    except OSError as err:
-        raise SceneFormatError(f"cannot read ({err.strerror})", source=path) from None
-    try:
-        return json.loads(raw, parse_constant=_reject_constant)
-    except (ValueError, UnicodeDecodeError, RecursionError) as err:
-        raise SceneFormatError(f"not valid JSON ({err})", source=path) from None
+        return read_json(path, allow_gzip=False)
+    except SceneFormatError as err:
+        if err.reason == FILE_NOT_FOUND:
+            raise SceneFormatError("missing map file (not found)", source=path) from None
+        raise
 
 
-def _points(v: Any, path: Path, f: str, min_points: int) -> np.ndarray:
-    if not isinstance(v, list):
-        raise _fail(path, f, f"expected a list of points, got {type(v).__name__}")
-    pts = np.zeros((len(v), 2))
-    for i, p in enumerate(v):
-        if not isinstance(p, dict) or "x" not in p or "y" not in p:
-            raise _fail(path, f"{f}[{i}]", "expected a point {x, y, z}")
-        for j, k in enumerate(("x", "y")):
-            c = p[k]
-            if isinstance(c, bool) or not isinstance(c, int | float) or not math.isfinite(c):
-                raise _fail(path, f"{f}[{i}].{k}", f"expected a finite number, got {c!r}")
-            pts[i, j] = c
-    pts = rt.dedupe_points(pts)
+def _points(r: FieldReader, v: Any, f: str, min_points: int) -> np.ndarray:
+    pts = rt.dedupe_points(r.xy_points(v, f))
     if len(pts) < min_points:
-        raise _fail(path, f, f"needs at least {min_points} distinct points, got {len(pts)}")
+        raise r.fail(f, f"needs at least {min_points} distinct points, got {len(pts)}")
     return pts
 
 
@@ -321,75 +297,42 @@ def _polygon(pts: np.ndarray) -> np.ndarray:
     return pts
 
 
-def _opt_id(v: Any, path: Path, f: str) -> int | None:
-    if v is None:
-        return None
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise _fail(path, f, f"expected an integer lane id or null, got {v!r}")
-    return v
-
-
-def _id_list(v: Any, path: Path, f: str) -> list[int]:
-    if not isinstance(v, list):
-        raise _fail(path, f, f"expected a list of lane ids, got {type(v).__name__}")
-    return [_opt_id(x, path, f"{f}[{i}]") for i, x in enumerate(v) if x is not None]
-
-
-def _section(d: dict, key: str, path: Path) -> list[tuple[str, dict]]:
-    if key not in d:
-        raise _fail(path, key, "missing key")
-    sec = d[key]
+def _section(r: FieldReader, d: dict, key: str) -> list[tuple[str, dict]]:
+    sec = r.key(d, key)
     items = sec.items() if isinstance(sec, dict) else enumerate(sec) if isinstance(sec, list) \
         else None
     if items is None:
-        raise _fail(path, key, f"expected an object or a list, got {type(sec).__name__}")
-    out = []
-    for k, v in items:
-        if not isinstance(v, dict):
-            raise _fail(path, f"{key}[{k}]", f"expected an object, got {type(v).__name__}")
-        out.append((str(k), v))
-    return out
+        raise r.fail(key, f"expected an object or a list, got {type(sec).__name__}")
+    return [(str(k), r.obj(v, f"{key}[{k}]")) for k, v in items]
 
 
 def load_av2_map(path: str | Path) -> SceneMap:
     """Reads an AV2 ``log_map_archive_*.json`` (lanes, crosswalks, drivable areas)."""
     path = Path(path)
-    d = _read_json(path)
-    if not isinstance(d, dict):
-        raise _fail(path, "<root>", f"expected a JSON object, got {type(d).__name__}")
+    r = FieldReader(path)
+    d = r.obj(_read_map_json(path), "<root>")
     lanes: list[Lane] = []
-    for k, ld in _section(d, "lane_segments", path):
+    for k, ld in _section(r, d, "lane_segments"):
         f = f"lane_segments[{k}]"
         for key in ("id", "centerline", "left_lane_boundary", "right_lane_boundary",
                     "lane_type", "is_intersection", "successors", "predecessors"):
-            if key not in ld:
-                raise _fail(path, f"{f}.{key}", "missing key")
-        lane_id = ld["id"]
-        if isinstance(lane_id, bool) or not isinstance(lane_id, int):
-            raise _fail(path, f"{f}.id", f"expected an integer id, got {lane_id!r}")
-        lt = ld["lane_type"]
-        if not isinstance(lt, str):
-            raise _fail(path, f"{f}.lane_type", f"expected a string, got {lt!r}")
-        inter = ld["is_intersection"]
-        if not isinstance(inter, bool):
-            raise _fail(path, f"{f}.is_intersection", f"expected true/false, got {inter!r}")
+            r.key(ld, key, f)
+        lt = r.str(ld["lane_type"], f"{f}.lane_type")
         lanes.append(Lane(
-            id=lane_id,
-            centerline=_points(ld["centerline"], path, f"{f}.centerline", 2),
-            left_boundary=_points(ld["left_lane_boundary"], path, f"{f}.left_lane_boundary", 0),
-            right_boundary=_points(ld["right_lane_boundary"], path,
-                                   f"{f}.right_lane_boundary", 0),
+            id=r.int(ld["id"], f"{f}.id"),
+            centerline=_points(r, ld["centerline"], f"{f}.centerline", 2),
+            left_boundary=_points(r, ld["left_lane_boundary"], f"{f}.left_lane_boundary", 0),
+            right_boundary=_points(r, ld["right_lane_boundary"], f"{f}.right_lane_boundary", 0),
             lane_type=LANE_TYPES.get(lt.upper(), LaneType.UNKNOWN),
-            successors=_id_list(ld["successors"], path, f"{f}.successors"),
-            predecessors=_id_list(ld["predecessors"], path, f"{f}.predecessors"),
-            left_neighbor=_opt_id(ld.get("left_neighbor_id"), path, f"{f}.left_neighbor_id"),
-            right_neighbor=_opt_id(ld.get("right_neighbor_id"), path,
-                                   f"{f}.right_neighbor_id"),
-            is_intersection=inter,
+            successors=r.ints(ld["successors"], f"{f}.successors", skip_null=True),
+            predecessors=r.ints(ld["predecessors"], f"{f}.predecessors", skip_null=True),
+            left_neighbor=r.opt_int(ld.get("left_neighbor_id"), f"{f}.left_neighbor_id"),
+            right_neighbor=r.opt_int(ld.get("right_neighbor_id"), f"{f}.right_neighbor_id"),
+            is_intersection=r.bool(ld["is_intersection"], f"{f}.is_intersection"),
         ))
     known = [ln.id for ln in lanes]
     if len(set(known)) != len(known):
-        raise _fail(path, "lane_segments", "duplicate lane ids")
+        raise r.fail("lane_segments", "duplicate lane ids")
     known_set = set(known)
     for ln in lanes:
         ln.successors = [j for j in dict.fromkeys(ln.successors) if j in known_set]
@@ -400,22 +343,17 @@ def load_av2_map(path: str | Path) -> SceneMap:
             ln.right_neighbor = None
 
     crosswalks = []
-    for k, cd in _section(d, "pedestrian_crossings", path):
+    for k, cd in _section(r, d, "pedestrian_crossings"):
         f = f"pedestrian_crossings[{k}]"
-        for key in ("edge1", "edge2"):
-            if key not in cd:
-                raise _fail(path, f"{f}.{key}", "missing key")
-        e1 = _points(cd["edge1"], path, f"{f}.edge1", 2)
-        e2 = _points(cd["edge2"], path, f"{f}.edge2", 2)
+        e1 = _points(r, r.key(cd, "edge1", f), f"{f}.edge1", 2)
+        e2 = _points(r, r.key(cd, "edge2", f), f"{f}.edge2", 2)
         crosswalks.append(np.array([e1[0], e1[-1], e2[-1], e2[0]]))
 
     areas = []
-    for k, ad in _section(d, "drivable_areas", path):
+    for k, ad in _section(r, d, "drivable_areas"):
         f = f"drivable_areas[{k}]"
-        if "area_boundary" not in ad:
-            raise _fail(path, f"{f}.area_boundary", "missing key")
-        poly = _polygon(_points(ad["area_boundary"], path, f"{f}.area_boundary", 3))
+        poly = _polygon(_points(r, r.key(ad, "area_boundary", f), f"{f}.area_boundary", 3))
         if len(poly) < 3:
-            raise _fail(path, f"{f}.area_boundary", "a polygon needs at least 3 points")
+            raise r.fail(f"{f}.area_boundary", "a polygon needs at least 3 points")
         areas.append(poly)
     return SceneMap(lanes=lanes, drivable_areas=areas, crosswalks=crosswalks)

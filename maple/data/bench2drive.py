@@ -41,11 +41,8 @@ and ability group (Bench2Drive's ``tools/ability_benchmark.py``; the first group
 
 from __future__ import annotations
 
-import gzip
-import json
 import math
 import re
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -54,6 +51,7 @@ import numpy as np
 
 from maple.data import route as rt
 from maple.errors import SceneFormatError
+from maple.scene.fields import FieldReader, read_json
 from maple.scene.types import (
     DT,
     Ability,
@@ -136,66 +134,12 @@ def anno_files(clip: str | Path) -> list[Path]:
 
 
 def read_frame(path: Path) -> dict:
-    """One parsed frame (gzip JSON, or plain JSON); :class:`SceneFormatError` on bad data."""
-    try:
-        raw = path.read_bytes()
-    except OSError as err:
-        raise SceneFormatError(f"cannot read ({err.strerror})", source=path) from None
-    if raw[:2] == b"\x1f\x8b":
-        try:
-            raw = gzip.decompress(raw)
-        except (OSError, EOFError, zlib.error) as err:
-            raise SceneFormatError(f"corrupt or truncated gzip data ({err})",
-                                   source=path) from None
-    elif path.name.endswith(".gz"):
-        raise SceneFormatError("not gzip data", source=path)
-    if not raw.strip():
-        raise SceneFormatError("empty file", source=path)
-    try:
-        d = json.loads(raw)  # NaN allowed here: CARLA writes it (theta); fields are checked
-    except (ValueError, UnicodeDecodeError, RecursionError) as err:
-        raise SceneFormatError(f"not valid JSON ({err})", source=path) from None
-    if not isinstance(d, dict):
-        raise SceneFormatError(f"expected a JSON object, got {type(d).__name__}", source=path,
-                               field="<root>")
-    return d
+    """One parsed frame (gzip JSON, or plain JSON); :class:`SceneFormatError` on bad data.
 
-
-class _Fields:
-    """Typed access to one frame; failures name the frame file and the field path."""
-
-    def __init__(self, source: Path) -> None:
-        self.source = source
-
-    def fail(self, f: str, reason: str) -> SceneFormatError:
-        return SceneFormatError(reason, source=self.source, field=f)
-
-    def key(self, d: dict, k: str, f: str = "") -> Any:
-        if k not in d:
-            raise self.fail(f"{f}.{k}" if f else k, "missing key")
-        return d[k]
-
-    def num(self, v: Any, f: str) -> float:
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise self.fail(f, f"expected a finite number, got {v!r}")
-        return float(v)
-
-    def vec(self, v: Any, f: str, n: int = 3) -> np.ndarray:
-        if not isinstance(v, list | tuple) or len(v) < n:
-            raise self.fail(f, f"expected a list of {n} numbers, got {v!r}")
-        return np.array([self.num(x, f"{f}[{i}]") for i, x in enumerate(v[:n])])
-
-    def ident(self, v: Any, f: str) -> str:
-        if isinstance(v, bool) or not isinstance(v, int | str) or str(v) == "":
-            raise self.fail(f, f"expected an actor id, got {v!r}")
-        return str(v)
-
-    def int_id(self, v: Any, f: str) -> int:
-        s = self.ident(v, f)
-        try:
-            return int(s)
-        except ValueError:
-            raise self.fail(f, f"expected a numeric actor id, got {v!r}") from None
+    NaN is allowed here (CARLA writes it for ``theta``); the fields that need finite numbers
+    are checked when read.
+    """
+    return FieldReader(path).obj(read_json(path, allow_nan=True), "<root>")
 
 
 @dataclass
@@ -253,7 +197,7 @@ def load_bench2drive(clip: str | Path) -> Scene:
     c = _Clip()
     ego_id = None
     for s, path in enumerate(files):
-        ego_id = _read_into(c, read_frame(path), _Fields(path), s, S, ego_id)
+        ego_id = _read_into(c, read_frame(path), FieldReader(path), s, S, ego_id)
     agents, ego_index = _agents(c, ego_id)
     ego = agents.states[ego_index]
     route = rt.thin_polyline(ego[agents.valid[ego_index], 0:2])
@@ -282,13 +226,18 @@ def load_bench2drive(clip: str | Path) -> Scene:
     return scene
 
 
+def _vec(r: FieldReader, v: Any, f: str) -> np.ndarray:
+    """The first three numbers of a CARLA vector (location, rotation, extent)."""
+    return r.nums(v, f, 3, at_least=True)
+
+
 def _new_track(kind: str, atype: AgentType, length: float, width: float, S: int) -> _Track:
     return _Track(kind=kind, type=atype, length=length, width=width, xy=np.zeros((S, 2)),
                   yaw=np.zeros(S), speed=np.zeros(S), valid=np.zeros(S, bool))
 
 
-def _size(r: _Fields, box: dict, f: str, longer_is_length: bool) -> tuple[float, float]:
-    ext = r.vec(r.key(box, "extent", f), f + ".extent")
+def _size(r: FieldReader, box: dict, f: str, longer_is_length: bool) -> tuple[float, float]:
+    ext = _vec(r, r.key(box, "extent", f), f + ".extent")
     if ext[0] <= 0 or ext[1] <= 0:
         raise r.fail(f + ".extent", f"half sizes must be positive, got {ext.tolist()}")
     if longer_is_length:
@@ -296,7 +245,7 @@ def _size(r: _Fields, box: dict, f: str, longer_is_length: bool) -> tuple[float,
     return 2.0 * float(ext[0]), 2.0 * float(ext[1])
 
 
-def _read_into(c: _Clip, d: dict, r: _Fields, s: int, S: int, ego_id: str | None) -> str:
+def _read_into(c: _Clip, d: dict, r: FieldReader, s: int, S: int, ego_id: str | None) -> str:
     boxes = r.key(d, "bounding_boxes")
     if not isinstance(boxes, list) or not boxes or not isinstance(boxes[0], dict):
         raise r.fail("bounding_boxes", "expected a list whose element 0 is the ego box")
@@ -315,7 +264,7 @@ def _read_into(c: _Clip, d: dict, r: _Fields, s: int, S: int, ego_id: str | None
     t.xy[s] = _flip(np.array([r.num(r.key(d, "x"), "x"), r.num(r.key(d, "y"), "y")]))
     theta = r.key(d, "theta")
     if theta is None or (isinstance(theta, float) and math.isnan(theta)):
-        rot = r.vec(r.key(eb, "rotation", "bounding_boxes[0]"), "bounding_boxes[0].rotation")
+        rot = _vec(r, r.key(eb, "rotation", "bounding_boxes[0]"), "bounding_boxes[0].rotation")
         t.yaw[s] = _yaw(rot)
     else:
         t.yaw[s] = float(rt.wrap_angle(np.pi / 2 - r.num(theta, "theta")))
@@ -344,9 +293,9 @@ def _read_into(c: _Clip, d: dict, r: _Fields, s: int, S: int, ego_id: str | None
                 raise r.fail(f + ".state", f"expected 0 red, 1 yellow, 2 green (3 off, 4 "
                              f"unknown), got {state!r}")
             if lid not in c.lights:
-                pos = _flip(r.vec(r.key(box, "location", f), f + ".location"))
+                pos = _flip(_vec(r, r.key(box, "location", f), f + ".location"))
                 tv = box.get("trigger_volume_location")
-                stop = pos if tv is None else _flip(r.vec(tv, f + ".trigger_volume_location"))
+                stop = pos if tv is None else _flip(_vec(r, tv, f + ".trigger_volume_location"))
                 c.lights[lid] = _Light(pos, stop, np.full(S, int(LightState.UNKNOWN), np.int8))
             c.lights[lid].states[s] = int(LIGHT_STATES[state])
         elif cls == "traffic_sign":
@@ -354,14 +303,14 @@ def _read_into(c: _Clip, d: dict, r: _Fields, s: int, S: int, ego_id: str | None
             if "stop" in type_id:
                 sid = r.int_id(r.key(box, "id", f), f + ".id")
                 if sid not in c.signs:
-                    c.signs[sid] = _flip(r.vec(r.key(box, "location", f), f + ".location"))
+                    c.signs[sid] = _flip(_vec(r, r.key(box, "location", f), f + ".location"))
         elif cls == "ego_vehicle":
             raise r.fail(f + ".class", "a second ego_vehicle box")
         # other classes (if any) carry nothing the scene can hold
     return eid
 
 
-def _read_agent(c: _Clip, box: dict, r: _Fields, f: str, s: int, S: int, ego_id: str,
+def _read_agent(c: _Clip, box: dict, r: FieldReader, f: str, s: int, S: int, ego_id: str,
                 cls: str) -> None:
     aid = r.ident(r.key(box, "id", f), f + ".id")
     if aid == ego_id:
@@ -379,8 +328,8 @@ def _read_agent(c: _Clip, box: dict, r: _Fields, f: str, s: int, S: int, ego_id:
     if t.valid[s]:
         raise r.fail(f + ".id", f"actor {aid} appears twice in one frame")
     where = "center" if static else "location"
-    t.xy[s] = _flip(r.vec(r.key(box, where, f), f"{f}.{where}"))
-    t.yaw[s] = _yaw(r.vec(r.key(box, "rotation", f), f + ".rotation"))
+    t.xy[s] = _flip(_vec(r, r.key(box, where, f), f"{f}.{where}"))
+    t.yaw[s] = _yaw(_vec(r, r.key(box, "rotation", f), f + ".rotation"))
     if cls == "vehicle" and not static:
         t.speed[s] = r.num(r.key(box, "speed", f), f + ".speed")
     t.valid[s] = True

@@ -43,8 +43,6 @@ Route
 
 from __future__ import annotations
 
-import json
-import math
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +50,7 @@ import numpy as np
 
 from maple.data import route as rt
 from maple.errors import SceneFormatError
+from maple.scene.fields import FieldReader, read_json
 from maple.scene.types import (
     DT,
     Ability,
@@ -87,77 +86,9 @@ LIGHT_STATES = {
     "go": LightState.GREEN, "arrow_go": LightState.GREEN,
 }
 # WOMD's TrafficSignalLaneState integers, for files that store them instead of names
+STEPS = "entries (one per step)"  # how per-step lists are named in length errors
 LIGHT_STATE_CODES = ("unknown", "arrow_stop", "arrow_caution", "arrow_go", "stop", "caution",
                      "go", "flashing_stop", "flashing_caution")
-
-
-class _Fields:
-    """Typed access to the parsed JSON; every failure names ``source`` and the field path."""
-
-    def __init__(self, source: Path) -> None:
-        self.source = source
-
-    def fail(self, f: str, reason: str) -> SceneFormatError:
-        return SceneFormatError(reason, source=self.source, field=f)
-
-    def obj(self, v: Any, f: str) -> dict:
-        if not isinstance(v, dict):
-            raise self.fail(f, f"expected an object, got {type(v).__name__}")
-        return v
-
-    def key(self, d: dict, k: str, f: str) -> Any:
-        if k not in d:
-            raise self.fail(f"{f}.{k}" if f else k, "missing key")
-        return d[k]
-
-    def list(self, v: Any, f: str, n: int | None = None) -> list:
-        if not isinstance(v, list):
-            raise self.fail(f, f"expected a list, got {type(v).__name__}")
-        if n is not None and len(v) != n:
-            raise self.fail(f, f"expected {n} entries (one per step), got {len(v)}")
-        return v
-
-    def num(self, v: Any, f: str) -> float:
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise self.fail(f, f"expected a finite number, got {v!r}")
-        return float(v)
-
-    def int(self, v: Any, f: str) -> int:
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise self.fail(f, f"expected an integer, got {v!r}")
-        return v
-
-    def xy(self, v: Any, f: str) -> tuple[float, float]:
-        d = self.obj(v, f)
-        return self.num(self.key(d, "x", f), f + ".x"), self.num(self.key(d, "y", f), f + ".y")
-
-    def points(self, v: Any, f: str) -> np.ndarray:
-        items = self.list(v, f)
-        pts = np.array([self.xy(p, f"{f}[{i}]") for i, p in enumerate(items)],
-                       dtype=np.float64).reshape(-1, 2)
-        return rt.dedupe_points(pts)
-
-
-def _reject_constant(name: str) -> float:
-    raise ValueError(f"non-finite number {name}")
-
-
-def read_json(path: Path) -> Any:
-    """Parsed JSON of ``path`` (NaN / Infinity rejected); :class:`SceneFormatError` otherwise."""
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise SceneFormatError("file not found", source=path) from None
-    except IsADirectoryError:
-        raise SceneFormatError("is a directory, expected a JSON file", source=path) from None
-    except OSError as err:
-        raise SceneFormatError(f"cannot read ({err.strerror})", source=path) from None
-    if not raw.strip():
-        raise SceneFormatError("empty file", source=path)
-    try:
-        return json.loads(raw, parse_constant=_reject_constant)
-    except (ValueError, UnicodeDecodeError, RecursionError) as err:
-        raise SceneFormatError(f"not valid JSON ({err})", source=path) from None
 
 
 def load_womd(path: str | Path) -> Scene:
@@ -166,8 +97,8 @@ def load_womd(path: str | Path) -> Scene:
     Raises :class:`SceneFormatError` naming the file and the field on bad input.
     """
     path = Path(path)
-    r = _Fields(path)
-    d = r.obj(read_json(path), "<root>")
+    r = FieldReader(path)
+    d = r.obj(read_json(path, allow_gzip=False), "<root>")
     objects = r.list(r.key(d, "objects", ""), "objects")
     if not objects:
         raise r.fail("objects", "no objects (the ego is missing)")
@@ -209,21 +140,19 @@ def load_womd(path: str | Path) -> Scene:
 # Agents
 
 
-def _agents(objects: list, sdc: int, S: int, r: _Fields) -> tuple[AgentTracks, int]:
+def _agents(objects: list, sdc: int, S: int, r: FieldReader) -> tuple[AgentTracks, int]:
     ids, types, length, width, rows, valids = [], [], [], [], [], []
     ego_index = -1
     seen: set[str] = set()
     for i, od in enumerate(objects):
         f = f"objects[{i}]"
         od = r.obj(od, f)
-        otype = r.key(od, "type", f)
-        if not isinstance(otype, str):
-            raise r.fail(f + ".type", f"expected a string, got {otype!r}")
+        otype = r.str(r.key(od, "type", f), f + ".type")
         atype = AGENT_TYPES.get(otype.lower())
         if atype is None and i != sdc:
             continue
         atype = AgentType.CAR if atype is None else atype
-        valid_l = r.list(r.key(od, "valid", f), f + ".valid", S)
+        valid_l = r.list(r.key(od, "valid", f), f + ".valid", S, STEPS)
         for k, v in enumerate(valid_l):
             if not isinstance(v, bool) and v not in (0, 1):
                 raise r.fail(f"{f}.valid[{k}]", f"expected true/false, got {v!r}")
@@ -232,9 +161,9 @@ def _agents(objects: list, sdc: int, S: int, r: _Fields) -> tuple[AgentTracks, i
             if i == sdc:
                 raise r.fail(f + ".valid", "the ego has no valid step")
             continue
-        pos = r.list(r.key(od, "position", f), f + ".position", S)
-        head = r.list(r.key(od, "heading", f), f + ".heading", S)
-        vel = r.list(r.key(od, "velocity", f), f + ".velocity", S)
+        pos = r.list(r.key(od, "position", f), f + ".position", S, STEPS)
+        head = r.list(r.key(od, "heading", f), f + ".heading", S, STEPS)
+        vel = r.list(r.key(od, "velocity", f), f + ".velocity", S, STEPS)
         st = np.zeros((S, 5))
         vxy = np.zeros((S, 2))
         for k in np.flatnonzero(valid):
@@ -250,10 +179,7 @@ def _agents(objects: list, sdc: int, S: int, r: _Fields) -> tuple[AgentTracks, i
             atype = AgentType.TRUCK
         if ln <= 0 or wd <= 0:
             ln, wd = DEFAULT_SIZE[atype]
-        oid = r.key(od, "id", f)
-        if isinstance(oid, bool) or not isinstance(oid, int | str):
-            raise r.fail(f + ".id", f"expected an integer or string id, got {oid!r}")
-        oid = str(oid)
+        oid = r.ident(r.key(od, "id", f), f + ".id")
         if oid in seen:
             raise r.fail(f + ".id", f"duplicate object id {oid}")
         seen.add(oid)
@@ -280,19 +206,17 @@ def _agents(objects: list, sdc: int, S: int, r: _Fields) -> tuple[AgentTracks, i
 # Map
 
 
-def _map(d: dict, r: _Fields, S: int) -> SceneMap:
+def _map(d: dict, r: FieldReader, S: int) -> SceneMap:
     roads = r.list(r.key(d, "roads", ""), "roads")
     lanes: list[Lane] = []
     edges, crosswalks, signs = [], [], []
     for i, rd in enumerate(roads):
         f = f"roads[{i}]"
         rd = r.obj(rd, f)
-        rtype = r.key(rd, "type", f)
-        if not isinstance(rtype, str):
-            raise r.fail(f + ".type", f"expected a string, got {rtype!r}")
+        rtype = r.str(r.key(rd, "type", f), f + ".type")
         if rtype not in ("lane", "road_edge", "crosswalk", "stop_sign"):
             continue
-        pts = r.points(r.key(rd, "geometry", f), f + ".geometry")
+        pts = rt.dedupe_points(r.xy_points(r.key(rd, "geometry", f), f + ".geometry"))
         if rtype == "lane":
             if len(pts) < 2:
                 continue  # a single point is no lane
@@ -355,7 +279,7 @@ def _nearest_lane_end(p: np.ndarray, lanes: list[Lane]) -> list[int]:
     return sorted(lanes[j].id for j in np.flatnonzero(same_end))
 
 
-def _traffic_lights(tl: Any, r: _Fields, S: int, lane_ids: set[int]) -> list[TrafficLight]:
+def _traffic_lights(tl: Any, r: FieldReader, S: int, lane_ids: set[int]) -> list[TrafficLight]:
     if tl is None or tl == {} or tl == []:
         return []
     tl = r.obj(tl, "tl_states")

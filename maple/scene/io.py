@@ -28,16 +28,15 @@ from __future__ import annotations
 
 import gzip
 import json
-import math
 import os
 import tempfile
-import zlib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from maple.errors import SceneFormatError
+from maple.scene.fields import FieldReader, parse_json, read_json
 from maple.scene.types import (
     Ability,
     AgentTracks,
@@ -189,125 +188,23 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# Decoding: a small strict reader that names the field on every failure.
-
-
-class _Reader:
-    def __init__(self) -> None:
-        pass
-
-    @staticmethod
-    def fail(fieldname: str, reason: str):
-        raise SceneFormatError(reason, field=fieldname)
-
-    def obj(self, v: Any, f: str) -> dict:
-        if not isinstance(v, dict):
-            self.fail(f, f"expected an object, got {type(v).__name__}")
-        return v
-
-    def key(self, d: dict, k: str, f: str, default: Any = ...) -> Any:
-        if k not in d:
-            if default is ...:
-                self.fail(f"{f}.{k}" if f else k, "missing")
-            return default
-        return d[k]
-
-    def list(self, v: Any, f: str) -> list:
-        if not isinstance(v, list):
-            self.fail(f, f"expected a list, got {type(v).__name__}")
-        return v
-
-    def str(self, v: Any, f: str) -> str:
-        if not isinstance(v, str):
-            self.fail(f, f"expected a string, got {type(v).__name__}")
-        return v
-
-    def int(self, v: Any, f: str) -> int:
-        if isinstance(v, bool) or not isinstance(v, int):
-            self.fail(f, f"expected an integer, got {type(v).__name__}")
-        if abs(v) > 2**62:
-            self.fail(f, f"integer {v} out of range")
-        return v
-
-    def opt_int(self, v: Any, f: str) -> int | None:
-        return None if v is None else self.int(v, f)
-
-    def bool(self, v: Any, f: str) -> bool:
-        if not isinstance(v, bool):
-            self.fail(f, f"expected true/false, got {type(v).__name__}")
-        return v
-
-    def num(self, v: Any, f: str) -> float:
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            self.fail(f, f"expected a number, got {type(v).__name__}")
-        try:
-            x = float(v)
-        except OverflowError:
-            self.fail(f, f"number {v} out of range")
-        if not math.isfinite(x):
-            self.fail(f, f"non-finite value {v}")
-        return x
-
-    def nums(self, v: Any, f: str, n: int | None = None) -> np.ndarray:
-        v = self.list(v, f)
-        if n is not None and len(v) != n:
-            self.fail(f, f"expected {n} values, got {len(v)}")
-        for i, x in enumerate(v):
-            if isinstance(x, bool) or not isinstance(x, (int, float)):
-                self.fail(f"{f}[{i}]", f"expected a number, got {type(x).__name__}")
-        try:
-            arr = np.asarray(v, dtype=np.float64).reshape(len(v))
-        except (OverflowError, ValueError) as err:
-            self.fail(f, f"bad numbers ({err})")
-        if not np.all(np.isfinite(arr)):
-            i = int(np.argwhere(~np.isfinite(arr))[0][0])
-            self.fail(f"{f}[{i}]", "non-finite value")
-        return arr
-
-    def points(self, v: Any, f: str, min_points: int = 0, exact: int | None = None) -> np.ndarray:
-        v = self.list(v, f)
-        if exact is not None and len(v) != exact:
-            self.fail(f, f"expected {exact} points, got {len(v)}")
-        if len(v) < min_points:
-            self.fail(f, f"needs at least {min_points} points, got {len(v)}")
-        out = np.zeros((len(v), 2), dtype=np.float64)
-        for i, p in enumerate(v):
-            out[i] = self.nums(p, f"{f}[{i}]", 2)
-        return out
-
-    def point(self, v: Any, f: str) -> np.ndarray:
-        return self.nums(v, f, 2)
-
-    def enum(self, v: Any, cls, f: str):
-        s = self.str(v, f)
-        try:
-            return cls[s.upper()]
-        except KeyError:
-            allowed = ", ".join(e.name.lower() for e in cls)
-            self.fail(f, f"unknown value {s!r} (allowed: {allowed})")
-
-    def ints(self, v: Any, f: str) -> list[int]:
-        return [self.int(x, f"{f}[{i}]") for i, x in enumerate(self.list(v, f))]
+# Decoding: :class:`~maple.scene.fields.FieldReader` names the field on every failure.
 
 
 def scene_from_dict(d: Any) -> Scene:
-    r = _Reader()
+    """The validated :class:`Scene` of a parsed scene document (errors name no file)."""
+    r = FieldReader()
     d = r.obj(d, "<root>")
     schema = r.key(d, "schema", "")
     if schema != SCHEMA:
-        r.fail("schema", f"not a MAPLE scene file (schema {schema!r}, expected {SCHEMA!r})")
+        raise r.fail("schema", f"not a MAPLE scene file (schema {schema!r}, expected {SCHEMA!r})")
     version = r.int(r.key(d, "version", ""), "version")
     if version != SCHEMA_VERSION:
-        r.fail("version", f"unsupported schema version {version} (this build reads "
+        raise r.fail("version", f"unsupported schema version {version} (this build reads "
                           f"{SCHEMA_VERSION})")
 
     md = r.obj(r.key(d, "meta", ""), "meta")
-    ability_s = r.str(r.key(md, "ability", "meta"), "meta.ability")
-    try:
-        ability = Ability(ability_s)
-    except ValueError:
-        r.fail("meta.ability", f"unknown value {ability_s!r} (allowed: "
-                               f"{', '.join(a.value for a in Ability)})")
+    ability = r.enum(r.key(md, "ability", "meta"), Ability, "meta.ability", by_value=True)
     seed = r.key(md, "seed", "meta", None)
     meta = SceneMeta(
         scene_id=r.str(r.key(md, "scene_id", "meta"), "meta.scene_id"),
@@ -322,7 +219,7 @@ def scene_from_dict(d: Any) -> Scene:
 
     S = r.int(r.key(d, "num_steps", ""), "num_steps")
     if S < 1 or S > 1_000_000:
-        r.fail("num_steps", f"must be between 1 and 1e6, got {S}")
+        raise r.fail("num_steps", f"must be between 1 and 1e6, got {S}")
 
     mp = r.obj(r.key(d, "map", ""), "map")
     lanes = []
@@ -360,9 +257,7 @@ def scene_from_dict(d: Any) -> Scene:
     for i, td in enumerate(r.list(r.key(mp, "traffic_lights", "map"), "map.traffic_lights")):
         f = f"map.traffic_lights[{i}]"
         td = r.obj(td, f)
-        st = r.list(r.key(td, "states", f), f + ".states")
-        if len(st) != S:
-            r.fail(f + ".states", f"expected {S} per-step states (num_steps), got {len(st)}")
+        st = r.list(r.key(td, "states", f), f + ".states", S, "per-step states (num_steps)")
         lights.append(TrafficLight(
             id=r.int(r.key(td, "id", f), f + ".id"),
             position=r.point(r.key(td, "position", f), f + ".position"),
@@ -407,21 +302,17 @@ def scene_from_dict(d: Any) -> Scene:
         planner.append(r.int(r.key(ad, "planner", f, -1), f + ".planner"))
         for k, name in enumerate(("x", "y", "yaw", "speed", "accel")):
             states[i, :, k] = r.nums(r.key(ad, name, f), f"{f}.{name}", S)
-        vl = r.list(r.key(ad, "valid", f), f + ".valid")
-        if len(vl) != S:
-            r.fail(f + ".valid", f"expected {S} values (num_steps), got {len(vl)}")
+        vl = r.list(r.key(ad, "valid", f), f + ".valid", S, "values (num_steps)")
         for k, v in enumerate(vl):
             if v not in (0, 1) or isinstance(v, float):
-                r.fail(f"{f}.valid[{k}]", f"expected 0 or 1, got {v!r}")
+                raise r.fail(f"{f}.valid[{k}]", f"expected 0 or 1, got {v!r}")
         valid[i] = np.asarray(vl, dtype=bool)
     if any(not (-1 <= p < 2**15) for p in planner):
-        r.fail("agents.planner", "planner override must be -1 or a small non-negative index")
+        raise r.fail("agents.planner", "planner override must be -1 or a small non-negative index")
     agents = AgentTracks.build(ids, types, length, width, states, valid, beh, role, planner)
 
     ed = r.obj(r.key(d, "ego", ""), "ego")
-    cmds = r.list(r.key(d, "commands", ""), "commands")
-    if len(cmds) != S:
-        r.fail("commands", f"expected {S} per-step commands (num_steps), got {len(cmds)}")
+    cmds = r.list(r.key(d, "commands", ""), "commands", S, "per-step commands (num_steps)")
     scene = Scene(
         meta=meta,
         map=scene_map,
@@ -436,43 +327,22 @@ def scene_from_dict(d: Any) -> Scene:
     return scene
 
 
-def loads(text: str | bytes, source: str | Path = "<string>") -> Scene:
-    """Parses scene JSON text; errors name ``source``."""
-    try:
-        d = json.loads(text, parse_constant=_reject_constant)
-    except SceneFormatError as err:
-        raise err.with_source(source) from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise SceneFormatError(f"not valid JSON ({err})", source=source) from None
-    except RecursionError:
-        raise SceneFormatError("JSON nested too deeply", source=source) from None
+def _decode(d: Any, source: str | Path) -> Scene:
     try:
         return scene_from_dict(d)
     except SceneFormatError as err:
         raise err.with_source(source) from None
 
 
-def _reject_constant(name: str):
-    raise SceneFormatError(f"non-finite number {name} is not allowed", field="<json>")
+def loads(text: str | bytes, source: str | Path = "<string>") -> Scene:
+    """Parses scene JSON text; errors name ``source``."""
+    return _decode(parse_json(text, source), source)
 
 
 def load_scene(path: str | Path) -> Scene:
     """Reads a scene written by :func:`save_scene` (``.json`` or ``.json.gz``)."""
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise SceneFormatError("file not found", source=path) from None
-    except IsADirectoryError:
-        raise SceneFormatError("is a directory, expected a scene file", source=path) from None
-    except OSError as err:
-        raise SceneFormatError(f"cannot read ({err.strerror})", source=path) from None
-    if raw[:2] == b"\x1f\x8b":
-        try:
-            raw = gzip.decompress(raw)
-        except (OSError, EOFError, zlib.error) as err:
-            raise SceneFormatError(f"corrupt or truncated gzip data ({err})", source=path) from None
-    return loads(raw, source=path)
+    return _decode(read_json(path), path)
 
 
 def scene_files(path: str | Path) -> list[Path]:
