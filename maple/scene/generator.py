@@ -1,0 +1,255 @@
+"""The built-in scenario generator: the embedded default data source.
+
+Public API::
+
+    SCENARIO_TYPES: dict[str, ScenarioSpec]          # name -> ability, layout, description
+    list_scenario_types() -> list[str]
+    generate_scene(scenario_type, seed, *, duration_s=15.0, randomize_pose=True) -> Scene
+    generate_scenes(types, n, seed, *, duration_s=15.0) -> Iterator[Scene]
+    scene_seed(scenario_type, seed) -> int           # the stable per-scene RNG seed
+
+A scene is seeded by a stable hash (BLAKE2b) of ``(scenario_type, seed)`` into a
+``numpy.random.Generator(PCG64)``; no global random state is used, so the same arguments give
+the same scene byte for byte (:func:`maple.scene.io.dumps`). Logged values are quantized
+(positions to 1 mm, yaw to 1e-4 rad, speed and acceleration to 1e-3) so that JSON files stay
+small and round trips are exact. The scene is simulated in the layout's canonical frame and
+then placed with a random rigid transform (``randomize_pose``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from collections.abc import Iterator
+
+import numpy as np
+
+from maple.errors import MapleInputError
+from maple.scene import roads
+from maple.scene.scenarios import SCENARIOS, ScenarioContext, ScenarioSpec
+from maple.scene.types import (
+    DT,
+    AgentTracks,
+    AgentType,
+    Command,
+    Lane,
+    Scene,
+    SceneMap,
+    SceneMeta,
+    StopLine,
+    StopSign,
+    TrafficLight,
+)
+from maple.scene.world import ExpertWorld, build_world
+
+SCENARIO_TYPES: dict[str, ScenarioSpec] = {s.name: s for s in SCENARIOS}
+DEFAULT_DURATION_S = 15.0
+MIN_DURATION_S = 8.5  # 4 history frames at 2 Hz + 8 rollout steps at 2 Hz + 3 s supervision
+
+
+def list_scenario_types() -> list[str]:
+    """The scenario type names, in catalogue order."""
+    return list(SCENARIO_TYPES)
+
+
+def scene_seed(scenario_type: str, seed: int) -> int:
+    """A stable 64-bit seed for ``(scenario_type, seed)`` (BLAKE2b, not Python's ``hash``)."""
+    h = hashlib.blake2b(f"{scenario_type}:{int(seed)}".encode(), digest_size=8)
+    return int.from_bytes(h.digest(), "little")
+
+
+_WORLDS: dict[int, tuple[roads.RoadLayout, ExpertWorld]] = {}
+
+
+def _world_for(layout: roads.RoadLayout) -> ExpertWorld:
+    """The expert world of a (cached, immutable) layout; light states are set per scene."""
+    key = id(layout)
+    hit = _WORLDS.get(key)
+    if hit is not None and hit[0] is layout:
+        return hit[1]
+    m = _with_lights(layout, np.zeros((len(layout.light_groups), 1), np.int8))
+    world = build_world(m, list(layout.walk_paths.values()), num_steps=1)
+    _WORLDS[key] = (layout, world)
+    return world
+
+
+def _with_lights(layout: roads.RoadLayout, states: np.ndarray) -> SceneMap:
+    lights = [TrafficLight(id=i, position=np.asarray(g.position, float),
+                           stop_point=np.asarray(g.stop_point, float), lane_ids=list(g.lane_ids),
+                           states=np.asarray(states[i], np.int8))
+              for i, g in enumerate(layout.light_groups)]
+    return dataclasses.replace(layout.map, traffic_lights=lights)
+
+
+def generate_scene(scenario_type: str, seed: int, *, duration_s: float = DEFAULT_DURATION_S,
+                   randomize_pose: bool = True) -> Scene:
+    """Generates one scene of ``scenario_type`` (see :func:`list_scenario_types`).
+
+    ``duration_s`` must be at least 8.5 s (a 4-frame history, an 8-step rollout at 2 Hz and
+    3 s of supervision beyond it). Raises :class:`~maple.errors.MapleInputError` for an
+    unknown type or a too-short duration.
+    """
+    spec = SCENARIO_TYPES.get(scenario_type)
+    if spec is None:
+        raise MapleInputError(f"unknown scenario type {scenario_type!r}; valid types: "
+                              f"{', '.join(SCENARIO_TYPES)}", field="scenario_type")
+    if not (duration_s >= MIN_DURATION_S and np.isfinite(duration_s)):
+        raise MapleInputError(f"duration must be at least {MIN_DURATION_S} s, got {duration_s}",
+                              field="duration_s")
+    rng = np.random.Generator(np.random.PCG64(scene_seed(scenario_type, seed)))
+    S = int(round(duration_s / DT)) + 1
+    ctx = ScenarioContext(rng, S, _world_for)
+    spec.setup(ctx)
+    states, valid, params, log = ctx.simulate()
+    return _assemble(spec, seed, ctx, states, valid, log, randomize_pose)
+
+
+def generate_scenes(types: list[str] | None, n: int, seed: int, *,
+                    duration_s: float = DEFAULT_DURATION_S) -> Iterator[Scene]:
+    """``n`` scenes round-robin over ``types`` (None: all); scene i uses a seed derived from
+    ``(seed, i)``."""
+    types = list_scenario_types() if types is None else list(types)
+    for t in types:
+        if t not in SCENARIO_TYPES:
+            raise MapleInputError(f"unknown scenario type {t!r}; valid types: "
+                                  f"{', '.join(SCENARIO_TYPES)}", field="types")
+    if not types:
+        raise MapleInputError("no scenario types given", field="types")
+    for i in range(n):
+        h = hashlib.blake2b(f"{int(seed)}/{i}".encode(), digest_size=4)
+        yield generate_scene(types[i % len(types)], int.from_bytes(h.digest(), "little"),
+                             duration_s=duration_s)
+
+
+# -------------------------------------------------------------------------------------------
+# Assembly
+
+
+def _commands(world: ExpertWorld, route: np.ndarray, s: np.ndarray, v: np.ndarray,
+              lc_side: np.ndarray) -> np.ndarray:
+    """Ego navigation command per step ``(S,)`` int8 from its logged route and arc length."""
+    S = len(route)
+    out = np.full(S, int(Command.LANEFOLLOW), np.int8)
+    for t in range(S):
+        r = int(route[t])
+        h = world.length[r] / (world.n_pts[r] - 1)
+        k0 = int(np.clip(s[t] / h, 0, world.n_pts[r] - 1))
+        k1 = int(np.clip((s[t] + max(20.0, 3.0 * v[t])) / h, 0, world.n_pts[r] - 1))
+        lanes = world.lane_at[r, k0:k1 + 1]
+        lanes = lanes[lanes >= 0]
+        junction = lanes[world.lane_is_junction[lanes]]
+        if len(junction):
+            out[t] = world.lane_turn[junction[0]]
+        elif lc_side[t] > 0:
+            out[t] = int(Command.CHANGELANELEFT)
+        elif lc_side[t] < 0:
+            out[t] = int(Command.CHANGELANERIGHT)
+    return out
+
+
+def _q(x: np.ndarray, digits: int) -> np.ndarray:
+    return np.round(np.asarray(x, float), digits) + 0.0
+
+
+def _assemble(spec: ScenarioSpec, seed: int, ctx: ScenarioContext, states: np.ndarray,
+              valid: np.ndarray, log: dict, randomize_pose: bool) -> Scene:
+    world, layout, rng = ctx.world, ctx.layout, ctx.rng
+    keep = np.flatnonzero(valid.any(axis=1))
+    keep = keep[keep != 0]
+    order = np.concatenate([[0], keep])
+    ag = ctx.agents
+    # ego route: lanes followed, then the rest of the final route; polyline: path + beyond
+    ego_r, ego_s = log["route"][0], log["s"][0]
+    seq: list[int] = []
+    for t in range(len(ego_r)):
+        if not valid[0, t]:
+            continue
+        r = int(ego_r[t])
+        h = world.length[r] / (world.n_pts[r] - 1)
+        k = int(np.clip(ego_s[t] / h, 0, world.n_pts[r] - 1))
+        li = int(world.lane_at[r, k])
+        lid = world.map.lanes[li].id
+        if not seq or seq[-1] != lid:
+            seq.append(lid)
+    last = int(np.flatnonzero(valid[0])[-1])
+    r_end = int(ego_r[last])
+    for lid in world.routes[r_end]:
+        if lid in seq:
+            continue
+        if world.lane_start[r_end, world.map.lane_index()[lid]] >= ego_s[last] - 1e-6:
+            seq.append(lid)
+    path = states[0, valid[0], :2]
+    step = max(int(len(path) / 60), 1)
+    path = path[::step]
+    h = world.length[r_end] / (world.n_pts[r_end] - 1)
+    k_end = int(np.clip(ego_s[last] / h, 0, world.n_pts[r_end] - 1))
+    beyond = world.pts[r_end, k_end + 3:world.n_pts[r_end]:3]
+    beyond = beyond[: int(60.0 / (3 * h)) + 1]
+    route_pts = np.concatenate([path, beyond], axis=0)
+    if len(route_pts) < 2:
+        route_pts = np.concatenate([route_pts, route_pts + [[1.0, 0.0]]])
+    commands = _commands(world, ego_r, ego_s, states[0, :, 3], log["lc_side"][0])
+    m = _with_lights(layout, ctx.lights if ctx.lights is not None
+                     else np.zeros((0, ctx.num_steps), np.int8))
+    # pose
+    if randomize_pose:
+        theta = float(rng.uniform(-np.pi, np.pi))
+        shift = rng.uniform(-300.0, 300.0, 2)
+    else:
+        theta, shift = 0.0, np.zeros(2)
+    c, s_ = np.cos(theta), np.sin(theta)
+    rot = np.array([[c, -s_], [s_, c]])
+
+    def tf(p: np.ndarray) -> np.ndarray:
+        p = np.asarray(p, float)
+        return _q(p @ rot.T + shift, 3)
+
+    m = SceneMap(
+        lanes=[Lane(id=ln.id, centerline=tf(ln.centerline), left_boundary=tf(ln.left_boundary),
+                    right_boundary=tf(ln.right_boundary), lane_type=ln.lane_type,
+                    successors=list(ln.successors), predecessors=list(ln.predecessors),
+                    left_neighbor=ln.left_neighbor, right_neighbor=ln.right_neighbor,
+                    is_intersection=ln.is_intersection, speed_limit=round(ln.speed_limit, 3))
+               for ln in m.lanes],
+        road_edges=[tf(p) for p in m.road_edges],
+        drivable_areas=[tf(p) for p in m.drivable_areas],
+        crosswalks=[tf(p) for p in m.crosswalks],
+        stop_lines=[StopLine(id=sl.id, points=tf(sl.points), lane_ids=list(sl.lane_ids))
+                    for sl in m.stop_lines],
+        traffic_lights=[TrafficLight(id=tl.id, position=tf(tl.position),
+                                     stop_point=tf(tl.stop_point), lane_ids=list(tl.lane_ids),
+                                     states=tl.states.copy()) for tl in m.traffic_lights],
+        stop_signs=[StopSign(id=ss.id, position=tf(ss.position), lane_ids=list(ss.lane_ids))
+                    for ss in m.stop_signs],
+    )
+    st = states[order].copy()
+    st[..., :2] = st[..., :2] @ rot.T + shift
+    st[..., 2] = (st[..., 2] + theta + np.pi) % (2 * np.pi) - np.pi
+    vd = valid[order]
+    st[~vd] = 0.0
+    st[..., :2] = _q(st[..., :2], 3)
+    st[..., 2] = _q(st[..., 2], 4)
+    st[..., 3:] = _q(st[..., 3:], 3)
+    ids, n_kind = [], {}
+    for a in order:
+        spec_a = ag[a]
+        if a == 0:
+            ids.append("ego")
+            continue
+        kind = {AgentType.PEDESTRIAN: "ped", AgentType.CYCLIST: "cyc"}.get(spec_a.type, "veh")
+        scripted = any(sc.agent == a for sc in ctx.scripts) or bool(
+            spec_a.overrides.get("ignore_lights") or spec_a.overrides.get("ignore_yield"))
+        prefix = "actor_" if scripted else ("static_" if spec_a.static and not scripted else "")
+        n_kind[kind] = n_kind.get(kind, 0) + 1
+        ids.append(f"{prefix}{kind}{n_kind[kind]}")
+    agents = AgentTracks.build(
+        ids=ids, types=[int(ag[a].type) for a in order],
+        length=[round(ag[a].length, 3) for a in order],
+        width=[round(ag[a].width, 3) for a in order], states=st, valid=vd,
+        behavior=[int(ag[a].behavior) for a in order])
+    desc = spec.description.format(**ctx.words)
+    meta = SceneMeta(scene_id=f"{spec.name}-{seed}", source="generator",
+                     scenario_type=spec.name, ability=spec.ability, description=desc,
+                     seed=int(seed), dt=DT, town=layout.name)
+    return Scene(meta=meta, map=m, agents=agents, ego_index=0, route_lanes=seq,
+                 route=tf(route_pts), commands=commands)

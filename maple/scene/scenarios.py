@@ -1,0 +1,529 @@
+"""The scenario catalogue: Bench2Drive-named scenario types, their ability, layout and setup.
+
+Each :class:`ScenarioSpec` has a setup function ``setup(ctx) -> None`` that picks a road layout,
+places the ego (always the first agent), the scenario actors (with scripts where the scenario
+needs one) and background traffic into ``ctx`` (a :class:`~maple.scene.traffic.SceneBuilder`),
+and fills ``ctx.words`` for the description template. The generator
+(:mod:`maple.scene.generator`) runs the simulation and assembles the scene.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from maple.scene import roads
+from maple.scene.traffic import SceneBuilder, Script
+from maple.scene.types import Ability, AgentType, Behavior
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """A scenario type: its Bench2Drive ability group, layout family and description template
+    (``str.format`` fields filled from the sampled parameters)."""
+
+    name: str
+    ability: Ability
+    layout: str
+    description: str
+    setup: Callable[[ScenarioContext], None]
+
+
+class ScenarioContext(SceneBuilder):
+    """A :class:`SceneBuilder` whose layout is chosen by the setup (see :meth:`use`)."""
+
+    def __init__(self, rng: np.random.Generator, num_steps: int,
+                 world_for: Callable) -> None:
+        self.rng, self.num_steps, self._world_for = rng, num_steps, world_for
+        self.agents, self.scripts, self.words = [], [], {}
+        self.lights: np.ndarray | None = None
+        self.truck_p = 0.1
+
+    def use(self, layout: roads.RoadLayout, cycle: roads.LightCycle | None = None,
+            offset_s: float = 0.0) -> None:
+        """Selects the layout (and, for signalised layouts, the light plan)."""
+        self.layout = layout
+        if layout.name.startswith(("junction", "t_junction")):
+            self.truck_p = 0.0  # long boxes on tight turns sweep into the next lane
+        base = self._world_for(layout)
+        if layout.light_groups:
+            cycle = cycle or roads.LightCycle()
+            ph = roads.light_states(cycle, self.num_steps, offset_s)
+            self.lights = np.stack([ph[g.phase] for g in layout.light_groups])
+            self.world = base.with_lights(self.lights)
+        else:
+            self.world = base
+
+    def h(self, name: str) -> list[int]:
+        return self.layout.handles[name]
+
+    def conflict(self, r: int, q: int) -> float:
+        return float(self.world.conf_s[r, q])
+
+    def walk_route(self, name: str) -> int:
+        names = list(self.layout.walk_paths)
+        return len(self.world.routes) - len(names) + names.index(name)
+
+    def u(self, lo: float, hi: float) -> float:
+        return float(self.rng.uniform(lo, hi))
+
+
+W = roads.LANE_WIDTH
+LIM = roads.URBAN_LIMIT
+
+
+def _lane_name(k: int, n: int) -> str:
+    if n == 1:
+        return "only"
+    return "right" if k == 0 else ("left" if k == n - 1 else "middle")
+
+
+def _background_straight(ctx: SceneBuilder, n_lanes: int, n_opp: int, density: float,
+                         speed: float, skip: tuple[int, ...] = (), s_max: float = 330.0,
+                         opp_s0: float = 0.0, opp_spawn: int = 10) -> None:
+    for k in range(n_lanes):
+        r = ctx.route(ctx.layout.handles[f"fwd{k}"][0])
+        if k not in skip:
+            ctx.fill(r, 0.0, s_max, speed, density)
+        ctx.spawner(ctx.layout.handles[f"fwd{k}"][0], 0.12 * density, speed)
+    for k in range(n_opp):
+        r = ctx.route(ctx.layout.handles[f"opp{k}"][0])
+        ctx.fill(r, opp_s0, s_max, speed, density * 0.8)
+        ctx.spawner(ctx.layout.handles[f"opp{k}"][0], 0.12 * density, speed,
+                    start_step=opp_spawn)
+
+
+# -------------------------------------------------------------------------------------------
+# Overtaking
+
+
+def _obstacle_scenario(kind: str, two_ways: bool) -> Callable[[ScenarioContext], None]:
+    def setup(ctx: ScenarioContext) -> None:
+        n = 1 if two_ways else int(ctx.rng.integers(2, 4))
+        n_opp = 1 if two_ways else int(ctx.rng.integers(0, 2))
+        ctx.use(roads.straight_road(n, n_opp))
+        k = 0 if two_ways else int(ctx.rng.integers(0, n - 1))
+        r = ctx.route(ctx.h(f"fwd{k}")[0])
+        v = ctx.u(9.0, 12.5)
+        ctx.add(r, ctx.u(25, 45), v)
+        dist = ctx.u(70, 110)
+        s_obs = ctx.agents[0].s + dist
+        if kind == "accident":
+            m = int(ctx.rng.integers(2, 4))
+            for i in range(m):
+                ctx.add(r, s_obs + 6.5 * i, 0.0, static=True, d=ctx.u(-0.4, 0.4),
+                        behavior=Behavior.UNKNOWN)
+            ctx.words.update(count=m)
+        elif kind == "construction":
+            ctx.add(r, s_obs, 0.0, AgentType.TRUCK, static=True, d=ctx.u(-0.3, 0.3),
+                    behavior=Behavior.UNKNOWN)
+            ctx.add(r, s_obs + 11.0, 0.0, static=True, d=ctx.u(-0.6, 0.0),
+                    behavior=Behavior.UNKNOWN)
+        elif kind == "parked":
+            off = ctx.u(-1.2, -0.7)
+            ctx.add(r, s_obs, 0.0, static=True, d=off, behavior=Behavior.UNKNOWN)
+            ctx.words.update(offset=abs(off))
+        else:  # hazard: slow cyclists at the side of the lane
+            m = int(ctx.rng.integers(1, 3))
+            vc = ctx.u(3.5, 5.0)
+            for i in range(m):
+                ctx.add(r, s_obs - 40 + 4.0 * i, vc, AgentType.CYCLIST, Behavior.RULE_COMPLIANT,
+                        d=-1.0, overrides=dict(speed_factor=vc, can_overtake=False,
+                                               can_change_lanes=False))
+            ctx.words.update(count=m, vc=vc)
+        if two_ways:  # oncoming traffic passes first, then leaves a gap to pass in
+            _background_straight(ctx, n, n_opp, ctx.u(0.4, 0.8), LIM * 0.9, skip=(k,),
+                                 opp_s0=ctx.u(170.0, 200.0), opp_spawn=int(ctx.u(80, 110)))
+        else:
+            _background_straight(ctx, n, n_opp, ctx.u(0.3, 0.6), LIM * 0.9, skip=(k,))
+        for s0 in (0.0,):
+            ctx.fill(r, s0, ctx.agents[0].s - 15.0, v, 0.8)
+        ctx.words.update(dist=dist, v=v, lane=_lane_name(k, n))
+    return setup
+
+
+# -------------------------------------------------------------------------------------------
+# Emergency brake
+
+
+def _dynamic_object_crossing(ctx: ScenarioContext) -> None:
+    n = int(ctx.rng.integers(1, 3))
+    ctx.use(roads.straight_road(n, 1, shoulder=True, walk_x=200.0))
+    r = ctx.route(ctx.h("fwd0")[0])
+    wr = ctx.walk_route("jaywalk_up")
+    c = ctx.conflict(r, wr)
+    v = ctx.u(8.0, 12.0)
+    ctx.add(r, c - ctx.u(110, 140), v)
+    ctx.add(r, c - 6.0, 0.0, static=True, d=-3.0, behavior=Behavior.UNKNOWN)  # occluding car
+    ped = ctx.add(wr, 2.5, 0.0, AgentType.PEDESTRIAN, Behavior.AGGRESSIVE,
+                  overrides=dict(speed_factor=ctx.u(1.8, 2.6), ignore_yield=True))
+    ctx.agents[ped].static = True
+    ctx.scripts.append(Script(agent=ped, ego_s=c, ego_within=(4.0, 1.0, 10.0), release=True))
+    _background_straight(ctx, n, 1, 0.6, LIM * 0.9, skip=(0,))
+    ctx.words.update(v=v)
+
+
+def _pedestrian_crossing(ctx: ScenarioContext) -> None:
+    n = int(ctx.rng.integers(1, 3))
+    ctx.use(roads.straight_road(n, int(ctx.rng.integers(1, 3)), crosswalk_x=180.0))
+    r = ctx.route(ctx.h("fwd0")[0])
+    up, down = ctx.walk_route("cross_up"), ctx.walk_route("cross_down")
+    v = ctx.u(8.0, 12.0)
+    s_e = ctx.conflict(r, up) - ctx.u(80, 110)
+    ctx.add(r, s_e, v)
+    t_arr = (ctx.conflict(r, up) - s_e) / v
+    m = int(ctx.rng.integers(2, 5))
+    for i in range(m):
+        wr = up if i % 2 == 0 else down
+        p = ctx.add(wr, 0.5 + 0.8 * i, 0.0, AgentType.PEDESTRIAN)
+        ctx.agents[p].static = True
+        ctx.scripts.append(Script(agent=p, at_step=max(int((t_arr - ctx.u(3.0, 6.0)) * 10), 1),
+                                  release=True))
+    _background_straight(ctx, n, len([h for h in ctx.layout.handles if h.startswith("opp")]),
+                         0.5, LIM * 0.9, skip=(0,))
+    ctx.words.update(count=m, v=v)
+
+
+def _hard_break_route(ctx: ScenarioContext) -> None:
+    n = int(ctx.rng.integers(1, 3))
+    ctx.use(roads.straight_road(n, int(ctx.rng.integers(0, 2)), speed_limit=16.7))
+    r = ctx.route(ctx.h("fwd0")[0])
+    v = ctx.u(11.0, 15.0)
+    ctx.add(r, 60.0, v)
+    gap = 3.0 + 1.6 * v
+    lead = ctx.add(r, 60.0 + 4.7 + gap, v, behavior=Behavior.RULE_COMPLIANT,
+                   overrides=dict(can_change_lanes=False, can_overtake=False))
+    b = ctx.u(5.5, 7.5)
+    ctx.scripts.append(Script(agent=lead, at_step=int(ctx.u(4.0, 7.0) * 10), a_force=-b,
+                              force_s=v / b + 1.0))
+    ctx.fill(r, 0.0, 40.0, v, 0.9)
+    ctx.fill(r, 60.0 + 4.7 + gap + 30.0, 330.0, v, 0.7)
+    _background_straight(ctx, n, len([h for h in ctx.layout.handles if h.startswith("opp")]),
+                         0.6, 14.0, skip=(0,))
+    ctx.words.update(v=v, b=b, gap=gap)
+
+
+def _cut_in(parking: bool) -> Callable[[ScenarioContext], None]:
+    def setup(ctx: ScenarioContext) -> None:
+        n = 1 if parking else 2
+        ctx.use(roads.straight_road(n, int(ctx.rng.integers(0, 2)), shoulder=parking))
+        k = 0 if parking else 1
+        r = ctx.route(ctx.h(f"fwd{k}")[0])
+        v = ctx.u(8.0, 12.0)
+        ctx.add(r, 30.0, v)
+        s_c = ctx.u(130, 170)
+        off = -3.0 if parking else -W
+        queue = [s_c - 9.0, s_c + 9.0, s_c + 18.0]
+        side_r = r if parking else ctx.route(ctx.h("fwd0")[0])
+        for sq in queue:
+            ctx.add(side_r, sq, 0.0, static=True, d=off if parking else 0.0,
+                    behavior=Behavior.UNKNOWN)
+        cut = ctx.add(r, s_c, 0.0, behavior=Behavior.AGGRESSIVE, d=off,
+                      overrides=dict(can_change_lanes=False, can_overtake=False,
+                                     ignore_yield=True))
+        ctx.agents[cut].static = True
+        dist = ctx.u(18.0, 28.0)
+        ctx.scripts.append(Script(agent=cut, ego_s=s_c, ego_within=(1e9, 0.0, dist),
+                                  release=True, lateral_to=0.0, lateral_T=ctx.u(2.5, 3.5)))
+        if not parking:
+            ctx.fill(side_r, 0.0, s_c - 25.0, v * 0.8, 0.6)
+        ctx.fill(r, 0.0, 10.0, v, 1.0)
+        ctx.words.update(v=v, dist=dist)
+    return setup
+
+
+def _highway_cut_in(ctx: ScenarioContext) -> None:
+    ctx.use(roads.highway(int(ctx.rng.integers(2, 4))))
+    r = ctx.route(ctx.h("main0")[0], ctx.h("main0")[-1])
+    ramp = ctx.route(ctx.h("onramp")[0])
+    ve = ctx.u(20.0, 24.0)
+    vc = ve - ctx.u(2.0, 4.0)
+    ramp_len = float(ctx.world.lane_start[ramp, ctx.world.map.lane_index()[ctx.h("onramp")[1]]])
+    ctx.add(r, 110.0 - ve * 4.0, ve, overrides=dict(can_change_lanes=False))
+    cut = ctx.add(ramp, ramp_len + 30.0 - vc * 4.0, vc, behavior=Behavior.AGGRESSIVE,
+                  overrides=dict(can_change_lanes=False, speed_factor=vc / 27.8))
+    gap = ctx.u(10.0, 16.0)
+    ctx.scripts.append(Script(agent=cut, ego_gap=(gap - 1.0, gap + 1.0), force_lc=0,
+                              lateral_T=ctx.u(1.8, 2.6)))
+    n = len([h for h in ctx.layout.handles if h.startswith("main")])
+    for k in range(1, n):
+        rk = ctx.route(ctx.h(f"main{k}")[0])
+        ctx.fill(rk, 0.0, 450.0, 24.0, 0.5)
+        ctx.spawner(ctx.h(f"main{k}")[0], 0.1, 24.0)
+    ctx.fill(r, 0.0, ctx.agents[0].s - 20.0, ve, 0.6)
+    ctx.fill(r, 200.0, 450.0, 24.0, 0.5)
+    ctx.words.update(v=ve, gap=gap, beh="an aggressive")
+
+
+def _red_light_runner(ctx: ScenarioContext) -> None:
+    n_in = int(ctx.rng.integers(1, 3))
+    lay = roads.junction("ENWS", n_in, n_in, "lights")
+    ctx.use(lay, roads.LightCycle(green=(ctx.u(14, 18), 10.0)), 0.0)
+    r = ctx.route(ctx.h("in_W0")[0], ctx.h("turn_WE")[0])
+    from_s = "S" if ctx.rng.random() < 0.5 else "N"
+    to_s = "N" if from_s == "S" else "S"
+    rr = ctx.route(ctx.h(f"in_{from_s}0")[0], ctx.h(f"turn_{from_s}{to_s}")[0])
+    ve = ctx.u(9.0, 12.0)
+    c_e = ctx.conflict(r, rr)
+    s_e = max(c_e - ve * ctx.u(5.5, 7.0), 5.0)
+    ctx.add(r, s_e, ve)
+    t_e = (c_e - s_e) / ve
+    vr = ctx.u(10.0, 13.0)
+    s_r = max(ctx.conflict(rr, r) - vr * (t_e + ctx.u(-0.5, 1.0)), 0.0)
+    ctx.add(rr, s_r, vr, behavior=Behavior.AGGRESSIVE,
+            overrides=dict(ignore_lights=True, ignore_yield=True, speed_factor=vr / LIM,
+                           can_change_lanes=False))
+    for a in "ENWS":
+        src = ctx.h(f"in_{a}0")[0]
+        if a != from_s:
+            ctx.spawner(src, 0.12, LIM * 0.9, start_step=20)
+    ctx.fill(ctx.routes_from(ctx.h("in_E0")[0])[0], 0.0, 60.0, LIM * 0.8, 0.6)
+    ctx.fill(r, 0.0, s_e - 15.0, ve, 0.8)
+    ctx.words.update(v=ve, side="left" if from_s == "S" else "right")
+
+
+# -------------------------------------------------------------------------------------------
+# Give way
+
+
+def _emergency_vehicle(ctx: ScenarioContext) -> None:
+    n = int(ctx.rng.integers(2, 4))
+    ctx.use(roads.straight_road(n, int(ctx.rng.integers(0, 2))))
+    k = int(ctx.rng.integers(0, n))
+    r = ctx.route(ctx.h(f"fwd{k}")[0])
+    v = ctx.u(8.0, 11.0)
+    ctx.add(r, 70.0, v)
+    dist = ctx.u(35, 55)
+    ctx.add(r, 70.0 - dist, v + 4.0, behavior=Behavior.AGGRESSIVE,
+            overrides=dict(is_emergency=True, ignore_yield=True, ignore_lights=True,
+                           speed_factor=ctx.u(1.35, 1.55), can_change_lanes=False,
+                           can_overtake=False))
+    _background_straight(ctx, n, len([h for h in ctx.layout.handles if h.startswith("opp")]),
+                         0.4, LIM * 0.9, skip=(k,))
+    ctx.fill(r, 95.0, 330.0, LIM * 0.8, 0.4)
+    ctx.words.update(v=v, dist=dist, lane=_lane_name(k, n))
+
+
+def _invading_turn(ctx: ScenarioContext) -> None:
+    ctx.use(roads.straight_road(1, 1))
+    r = ctx.route(ctx.h("fwd0")[0])
+    ro = ctx.route(ctx.h("opp0")[0])
+    v = ctx.u(8.0, 11.0)
+    ctx.add(r, 30.0, v)
+    m = int(ctx.rng.integers(1, 4))
+    inv = ctx.u(0.8, 1.2)
+    s = 360.0 - 30.0 - ctx.u(120, 170)
+    for _ in range(m):
+        ctx.add(ro, s, v, d=inv, overrides=dict(can_change_lanes=False, can_overtake=False))
+        s -= ctx.u(18, 30)
+    ctx.fill(ro, 0.0, s - 10.0, LIM * 0.8, 0.5)
+    ctx.fill(r, 0.0, 15.0, v, 1.0)
+    ctx.fill(r, 60.0, 330.0, LIM * 0.9, 0.4)
+    ctx.words.update(count=m, inv=inv, v=v)
+
+
+# -------------------------------------------------------------------------------------------
+# Junctions
+
+
+def _junction_turn(turn: str, control: str, arms: str = "ENWS", flow: float = 0.15,
+                   ego_arm: str = "W", peds: bool = False
+                   ) -> Callable[[ScenarioContext], None]:
+    """The ego approaches from ``ego_arm`` and turns (``left`` / ``right`` / ``straight``)."""
+    left_of = {"W": "N", "E": "S", "N": "E", "S": "W"}
+    right_of = {v: k for k, v in left_of.items()}
+    opposite = {"W": "E", "E": "W", "N": "S", "S": "N"}
+
+    def setup(ctx: ScenarioContext) -> None:
+        n_in = int(ctx.rng.integers(1, 3))
+        major = "EW" if ego_arm in "EW" and control != "minor_stop" else "EW"
+        lay = roads.junction(arms, n_in, n_in, control, major=major)
+        offset = ctx.u(0.0, 30.0)
+        ctx.use(lay, roads.LightCycle(green=(ctx.u(10, 16), ctx.u(8, 12))), offset)
+        dest = {"left": left_of[ego_arm], "right": right_of[ego_arm],
+                "straight": opposite[ego_arm]}[turn]
+        k = (n_in - 1) if turn == "left" else 0
+        r = ctx.route(ctx.h(f"in_{ego_arm}{k}")[0], ctx.h(f"turn_{ego_arm}{dest}")[0])
+        v = ctx.u(7.0, 11.0)
+        s_e = ctx.u(20.0, 45.0)
+        ctx.add(r, s_e, v, overrides=dict(can_change_lanes=False))
+        for a in arms:
+            for kk in range(n_in):
+                src = ctx.h(f"in_{a}{kk}")[0]
+                fl = flow * (2.0 if (a in "EW") and control == "minor_stop" else 1.0)
+                ctx.spawner(src, fl, LIM * 0.9, start_step=5)
+                if a != ego_arm:
+                    ctx.fill(ctx.routes_from(src)[0], 0.0, 80.0, LIM * 0.85, 0.5 + fl)
+        ctx.fill(r, 0.0, s_e - 15.0, v, 0.8)
+        if peds:
+            for name in (f"cw_{dest}", f"cw_{dest}_rev"):
+                if name in ctx.layout.walk_paths and ctx.rng.random() < 0.8:
+                    p = ctx.add(ctx.walk_route(name), 0.5, 0.0, AgentType.PEDESTRIAN)
+                    ctx.agents[p].static = True
+                    ctx.scripts.append(Script(agent=p, at_step=int(ctx.u(2.0, 6.0) * 10),
+                                              release=True))
+        if ctx.lights is not None:
+            gi = [g for g, lg in enumerate(ctx.layout.light_groups)
+                  if ctx.h(f"in_{ego_arm}0")[0] in lg.lane_ids][0]
+            t_arr = min(int((ctx.layout.info["arm_length"] - s_e) / v * 10), ctx.num_steps - 1)
+            state = {1: "red", 2: "yellow", 3: "green"}.get(int(ctx.lights[gi, t_arr]), "green")
+            ctx.words.update(light=state)
+        ctx.words.update(v=v, dest=dest, arm=ego_arm)
+    return setup
+
+
+# -------------------------------------------------------------------------------------------
+# Highway merging
+
+
+def _highway_exit(ctx: ScenarioContext) -> None:
+    n = int(ctx.rng.integers(2, 5))
+    ctx.use(roads.highway(n))
+    k = int(ctx.rng.integers(1, n))
+    r = ctx.route(ctx.h(f"main{k}")[0])
+    goal = int(ctx.world.route_goal[ctx.route(ctx.h("offramp")[-1])])
+    v = ctx.u(20.0, 25.0)
+    ctx.add(r, ctx.u(20, 60), v, overrides=dict(goal=goal))
+    for kk in range(n):
+        rk = ctx.route(ctx.h(f"main{kk}")[0], ctx.h(f"main{kk}")[-1])
+        ctx.fill(rk, 0.0, 460.0, 24.0, ctx.u(0.4, 0.8))
+        ctx.spawner(ctx.h(f"main{kk}")[0], 0.1, 24.0)
+    ctx.words.update(v=v, lanes=k)
+
+
+def _merger_slow(ctx: ScenarioContext) -> None:
+    n = int(ctx.rng.integers(2, 4))
+    ctx.use(roads.highway(n))
+    ramp = ctx.route(ctx.h("onramp")[0])
+    v = ctx.u(12.0, 15.0)
+    ctx.add(ramp, ctx.u(5.0, 25.0), v, overrides=dict(goal=-1))
+    vs = ctx.u(7.0, 11.0)
+    r0 = ctx.route(ctx.h("main0")[0], ctx.h("main0")[-1])
+    ctx.fill(r0, 20.0, 460.0, vs, 1.2)
+    for kk in range(n):
+        ctx.spawner(ctx.h(f"main{kk}")[0], 0.15, vs if kk == 0 else 18.0)
+    for kk in range(1, n):
+        ctx.fill(ctx.route(ctx.h(f"main{kk}")[0]), 0.0, 460.0, 18.0, 0.6)
+    ctx.words.update(v=v, vs=vs)
+
+
+def _sequential_lane_change(ctx: ScenarioContext) -> None:
+    n = int(ctx.rng.integers(3, 5))
+    ctx.use(roads.straight_road(n, int(ctx.rng.integers(0, 2)), length=420.0))
+    r = ctx.route(ctx.h("fwd0")[0])
+    target = n - 1 if ctx.rng.random() < 0.6 else n - 2
+    goal = int(ctx.world.route_goal[ctx.route(ctx.h(f"fwd{target}")[0])])
+    v = ctx.u(9.0, 12.0)
+    ctx.add(r, 20.0, v, overrides=dict(goal=goal))
+    _background_straight(ctx, n, len([h for h in ctx.layout.handles if h.startswith("opp")]),
+                         0.45, LIM * 0.9, s_max=400.0)
+    ctx.words.update(v=v, k=target)
+
+
+SCENARIOS: list[ScenarioSpec] = [
+    # Merging
+    ScenarioSpec("EnterActorFlow", Ability.MERGING, "junction4_minor_stop",
+                 "Enter actor flow: from a stop sign the ego turns right into dense traffic "
+                 "heading {dest}, approaching at {v:.0f} m/s.",
+                 _junction_turn("right", "minor_stop", flow=0.3, ego_arm="S")),
+    ScenarioSpec("HighwayExit", Ability.MERGING, "highway",
+                 "Highway exit: the ego crosses {lanes} lane(s) to the right to take the "
+                 "off-ramp at {v:.0f} m/s.", _highway_exit),
+    ScenarioSpec("MergerIntoSlowTraffic", Ability.MERGING, "highway",
+                 "Merger into slow traffic: the ego joins from the on-ramp at {v:.0f} m/s into "
+                 "a dense right lane moving at {vs:.0f} m/s.", _merger_slow),
+    ScenarioSpec("NonSignalizedJunctionLeftTurn", Ability.MERGING, "junction4_none",
+                 "Unsignalized junction left turn: the ego turns left towards {dest} and gives "
+                 "way to oncoming traffic, approaching at {v:.0f} m/s.",
+                 _junction_turn("left", "none")),
+    ScenarioSpec("SignalizedJunctionRightTurn", Ability.MERGING, "junction4_lights",
+                 "Signalized junction right turn: the ego turns right towards {dest}, meeting a "
+                 "{light} light and crossing pedestrians, at {v:.0f} m/s.",
+                 _junction_turn("right", "lights", peds=True)),
+    ScenarioSpec("SequentialLaneChange", Ability.MERGING, "straight",
+                 "Sequential lane change: the ego moves from the right lane to lane {k} "
+                 "through traffic at {v:.0f} m/s.", _sequential_lane_change),
+    ScenarioSpec("HighwayCutIn", Ability.MERGING, "highway",
+                 "Highway cut-in: {beh} car from the on-ramp cuts in {gap:.0f} m ahead of the "
+                 "ego at {v:.0f} m/s.", _highway_cut_in),
+    # Overtaking
+    ScenarioSpec("Accident", Ability.OVERTAKING, "straight",
+                 "Accident: {count} crashed vehicles block the {lane} lane {dist:.0f} m ahead; "
+                 "the ego changes lanes to pass at {v:.0f} m/s.",
+                 _obstacle_scenario("accident", False)),
+    ScenarioSpec("AccidentTwoWays", Ability.OVERTAKING, "straight_two_way",
+                 "Accident on a two-way road: {count} crashed vehicles block the lane "
+                 "{dist:.0f} m ahead; the ego passes through the opposite lane when it is "
+                 "free, at {v:.0f} m/s.", _obstacle_scenario("accident", True)),
+    ScenarioSpec("ConstructionObstacle", Ability.OVERTAKING, "straight",
+                 "Construction zone {dist:.0f} m ahead in the {lane} lane; the ego changes "
+                 "lanes to pass at {v:.0f} m/s.", _obstacle_scenario("construction", False)),
+    ScenarioSpec("ConstructionObstacleTwoWays", Ability.OVERTAKING, "straight_two_way",
+                 "Construction zone {dist:.0f} m ahead on a two-way road; the ego passes "
+                 "through the opposite lane when it is free, at {v:.0f} m/s.",
+                 _obstacle_scenario("construction", True)),
+    ScenarioSpec("ParkedObstacle", Ability.OVERTAKING, "straight",
+                 "Parked obstacle: a car parked {offset:.1f} m into the {lane} lane "
+                 "{dist:.0f} m ahead; the ego passes at {v:.0f} m/s.",
+                 _obstacle_scenario("parked", False)),
+    ScenarioSpec("ParkedObstacleTwoWays", Ability.OVERTAKING, "straight_two_way",
+                 "Parked obstacle on a two-way road: a car parked {offset:.1f} m into the lane "
+                 "{dist:.0f} m ahead; the ego swerves around it at {v:.0f} m/s.",
+                 _obstacle_scenario("parked", True)),
+    ScenarioSpec("HazardAtSideLane", Ability.OVERTAKING, "straight",
+                 "Hazard at the side of the lane: {count} slow cyclist(s) at {vc:.0f} m/s "
+                 "ahead in the {lane} lane; the ego passes at {v:.0f} m/s.",
+                 _obstacle_scenario("hazard", False)),
+    ScenarioSpec("HazardAtSideLaneTwoWays", Ability.OVERTAKING, "straight_two_way",
+                 "Hazard on a two-way road: {count} slow cyclist(s) at {vc:.0f} m/s ahead; the "
+                 "ego passes using the opposite lane when it is free, at {v:.0f} m/s.",
+                 _obstacle_scenario("hazard", True)),
+    # Emergency brake
+    ScenarioSpec("DynamicObjectCrossing", Ability.EMERGENCY_BRAKE, "straight_shoulder",
+                 "Dynamic object crossing: a pedestrian runs out from behind a parked car in "
+                 "front of the ego driving at {v:.0f} m/s.", _dynamic_object_crossing),
+    ScenarioSpec("PedestrianCrossing", Ability.EMERGENCY_BRAKE, "straight_crosswalk",
+                 "Pedestrian crossing: {count} pedestrians cross at a crosswalk ahead of the "
+                 "ego driving at {v:.0f} m/s.", _pedestrian_crossing),
+    ScenarioSpec("HardBreakRoute", Ability.EMERGENCY_BRAKE, "straight",
+                 "Hard brake: the car {gap:.0f} m ahead brakes at {b:.1f} m/s^2 while the ego "
+                 "follows at {v:.0f} m/s.", _hard_break_route),
+    ScenarioSpec("StaticCutIn", Ability.EMERGENCY_BRAKE, "straight",
+                 "Static cut-in: a car waiting in the right lane cuts in {dist:.0f} m ahead of "
+                 "the ego driving at {v:.0f} m/s.", _cut_in(False)),
+    ScenarioSpec("ParkingCutIn", Ability.EMERGENCY_BRAKE, "straight_shoulder",
+                 "Parking cut-in: a parked car pulls out {dist:.0f} m ahead of the ego driving "
+                 "at {v:.0f} m/s.", _cut_in(True)),
+    ScenarioSpec("OppositeVehicleRunningRedLight", Ability.EMERGENCY_BRAKE, "junction4_lights",
+                 "Opposite vehicle running a red light: a car from the {side} runs its red "
+                 "light while the ego crosses on green at {v:.0f} m/s.", _red_light_runner),
+    ScenarioSpec("VehicleTurningRoutePedestrian", Ability.EMERGENCY_BRAKE, "junction4_none",
+                 "Turning with pedestrians: the ego turns right towards {dest} at {v:.0f} m/s "
+                 "and stops for pedestrians crossing its exit.",
+                 _junction_turn("right", "none", peds=True)),
+    # Give way
+    ScenarioSpec("YieldToEmergencyVehicle", Ability.GIVE_WAY, "straight",
+                 "Yield to an emergency vehicle approaching {dist:.0f} m behind in the {lane} "
+                 "lane; the ego drives at {v:.0f} m/s and moves aside.", _emergency_vehicle),
+    ScenarioSpec("InvadingTurn", Ability.GIVE_WAY, "straight_two_way",
+                 "Invading turn: {count} oncoming car(s) cut {inv:.1f} m into the ego's lane; "
+                 "the ego at {v:.0f} m/s moves over and slows.", _invading_turn),
+    # Traffic signs
+    ScenarioSpec("SignalizedJunctionLeftTurn", Ability.TRAFFIC_SIGNS, "junction4_lights",
+                 "Signalized junction left turn: the ego turns left towards {dest}, meeting a "
+                 "{light} light and oncoming traffic, at {v:.0f} m/s.",
+                 _junction_turn("left", "lights")),
+    ScenarioSpec("PriorityAtJunction", Ability.TRAFFIC_SIGNS, "junction4_lights",
+                 "Signalized junction: the ego goes straight towards {dest}, meeting a {light} "
+                 "light, at {v:.0f} m/s.", _junction_turn("straight", "lights")),
+    ScenarioSpec("NonSignalizedJunctionRightTurn", Ability.TRAFFIC_SIGNS, "junction4_all_stop",
+                 "All-way stop: the ego stops at the stop sign, then turns right towards {dest} "
+                 "when clear; it approaches at {v:.0f} m/s.",
+                 _junction_turn("right", "all_stop")),
+    ScenarioSpec("T_Junction", Ability.TRAFFIC_SIGNS, "t_junction_minor_stop",
+                 "T junction: the ego stops at the stop sign of the side road and turns left "
+                 "towards {dest} through cross traffic; it approaches at {v:.0f} m/s.",
+                 _junction_turn("left", "minor_stop", arms="EWS", ego_arm="S")),
+]

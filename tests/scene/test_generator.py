@@ -1,0 +1,148 @@
+"""The built-in scenario generator: catalogue, validity, reproducibility, safety of the logs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from maple.errors import MapleInputError
+from maple.scene.checks import box_corners, boxes_overlap, collision_pairs, count_violations
+from maple.scene.generator import (
+    MIN_DURATION_S,
+    SCENARIO_TYPES,
+    generate_scene,
+    generate_scenes,
+    list_scenario_types,
+)
+from maple.scene.io import dumps, loads
+from maple.scene.types import Ability, AgentType, Behavior, Command, validate_scene
+
+TYPES = list_scenario_types()
+
+
+def test_catalogue_covers_every_ability():
+    assert len(TYPES) >= 16
+    by_ability: dict[Ability, list[str]] = {}
+    for name, spec in SCENARIO_TYPES.items():
+        assert spec.name == name and spec.layout and spec.description
+        by_ability.setdefault(spec.ability, []).append(name)
+    for ab in (Ability.MERGING, Ability.OVERTAKING, Ability.EMERGENCY_BRAKE, Ability.GIVE_WAY,
+               Ability.TRAFFIC_SIGNS):
+        assert len(by_ability.get(ab, [])) >= 2, ab
+
+
+@pytest.mark.parametrize("name", TYPES)
+def test_every_type_generates_a_valid_scene(name):
+    sc = generate_scene(name, 3)
+    validate_scene(sc)
+    assert sc.meta.scenario_type == name and sc.meta.source == "generator"
+    assert sc.meta.scene_id == f"{name}-3" and sc.meta.town
+    assert sc.meta.ability == SCENARIO_TYPES[name].ability
+    assert sc.meta.description and "{" not in sc.meta.description
+    assert sc.duration >= MIN_DURATION_S
+    assert sc.ego_index == 0 and sc.agents.ids[0] == "ego" and sc.agents.valid[0].all()
+    assert 4 <= sc.agents.num_agents <= 48
+    assert sc.agents.valid.any(axis=1).all()
+    assert len(sc.route) >= 2 and sc.route_lanes
+    assert set(np.unique(sc.commands)) <= {int(c) for c in Command}
+    # the route covers the ego's path
+    d = np.linalg.norm(sc.ego_states[:, None, :2] - sc.route[None], axis=-1).min(1)
+    assert d.max() < 3.0
+    # logged values are quantized
+    st = sc.agents.states
+    assert np.allclose(st[..., :2], np.round(st[..., :2], 3), atol=1e-9)
+    assert np.allclose(st[..., 2], np.round(st[..., 2], 4), atol=1e-9)
+
+
+def test_reproducible_byte_for_byte_and_round_trips():
+    a = dumps(generate_scene("HighwayCutIn", 11))
+    b = dumps(generate_scene("HighwayCutIn", 11))
+    assert a == b
+    assert dumps(loads(a)) == a
+    assert dumps(generate_scene("HighwayCutIn", 12)) != a
+    assert dumps(generate_scene("Accident", 11)) != a
+
+
+def test_unknown_type_and_short_duration_raise():
+    with pytest.raises(MapleInputError, match="valid types"):
+        generate_scene("NoSuchScenario", 0)
+    with pytest.raises(MapleInputError):
+        generate_scene("Accident", 0, duration_s=5.0)
+    with pytest.raises(MapleInputError):
+        list(generate_scenes(["Nope"], 1, 0))
+
+
+def test_generate_scenes_round_robin():
+    scenes = list(generate_scenes(["Accident", "T_Junction"], 4, seed=7))
+    assert [s.meta.scenario_type for s in scenes] == ["Accident", "T_Junction"] * 2
+    assert len({s.meta.scene_id for s in scenes}) == 4
+    again = list(generate_scenes(["Accident", "T_Junction"], 2, seed=7))
+    assert [dumps(s) for s in again] == [dumps(s) for s in scenes[:2]]
+
+
+def test_longer_duration():
+    sc = generate_scene("PedestrianCrossing", 0, duration_s=20.0)
+    assert sc.num_steps == 201
+
+
+def test_agents_per_scene_and_background():
+    counts = [generate_scene(t, 5).agents.num_agents for t in TYPES]
+    assert 8 <= np.mean(counts) <= 40
+    assert max(counts) <= 48
+
+
+def test_sat_matches_shapely():
+    shapely = pytest.importorskip("shapely.geometry")
+    rng = np.random.default_rng(0)
+    n = 400
+    a = box_corners(rng.uniform(-3, 3, n), rng.uniform(-3, 3, n), rng.uniform(-3, 3, n),
+                    rng.uniform(1, 5, n), rng.uniform(0.5, 2.5, n))
+    b = box_corners(np.zeros(n), np.zeros(n), rng.uniform(-3, 3, n), rng.uniform(1, 5, n),
+                    rng.uniform(0.5, 2.5, n))
+    ours = boxes_overlap(a, b, tol=1e-9)
+    ref = np.array([shapely.Polygon(a[i]).intersection(shapely.Polygon(b[i])).area > 1e-6
+                    for i in range(n)])
+    assert (ours == ref).mean() > 0.99
+
+
+def test_behavior_labels_give_different_speeds():
+    speeds: dict[int, list[float]] = {int(Behavior.AGGRESSIVE): [], int(Behavior.CAUTIOUS): []}
+    for i in range(4):
+        for t in ("SequentialLaneChange", "HighwayExit", "YieldToEmergencyVehicle"):
+            sc = generate_scene(t, 100 + i)
+            ag = sc.agents
+            for a in range(1, ag.num_agents):
+                b = int(ag.behavior[a])
+                if b in speeds and ag.types[a] == int(AgentType.CAR) and ag.valid[a].sum() > 50:
+                    speeds[b].append(float(ag.states[a, ag.valid[a], 3].mean()))
+    agg, cau = speeds[int(Behavior.AGGRESSIVE)], speeds[int(Behavior.CAUTIOUS)]
+    assert len(agg) > 5 and len(cau) > 5
+    assert np.mean(agg) > np.mean(cau) + 1.0
+
+
+@pytest.mark.slow
+def test_expert_logs_are_collision_free_and_obey_lights():
+    """~12 scenes per type: collisions between any two valid agents and red-light / stop-sign
+    violations by expert-driven agents in the generator's own logs."""
+    per_type = 12
+    totals = {"collisions": 0, "red_light_runs": 0, "stop_sign_violations": 0}
+    bad = []
+    shapely = pytest.importorskip("shapely.geometry")
+    for t in TYPES:
+        for seed in range(per_type):
+            sc = generate_scene(t, 1000 + seed)
+            v = count_violations(sc)
+            for k in totals:
+                totals[k] += v[k]
+            if any(v.values()):
+                bad.append((sc.meta.scene_id, v))
+            for i, j, s in collision_pairs(sc):  # confirm with shapely
+                st, ag = sc.agents.states, sc.agents
+                pi = shapely.Polygon(box_corners(*st[i, s, :3], ag.length[i], ag.width[i]))
+                pj = shapely.Polygon(box_corners(*st[j, s, :3], ag.length[j], ag.width[j]))
+                assert pi.intersection(pj).area > 0
+    n = per_type * len(TYPES)
+    print(f"{n} scenes: {totals}")
+    assert totals["collisions"] <= 0.01 * n, bad
+    assert totals["red_light_runs"] == 0, bad
+    assert totals["stop_sign_violations"] <= 0.01 * n, bad
