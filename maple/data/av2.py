@@ -65,7 +65,6 @@ from maple.scene.types import (
     Scene,
     SceneMap,
     SceneMeta,
-    validate_scene,
 )
 
 EGO_TRACK_ID = "AV"
@@ -122,26 +121,12 @@ def load_av2(parquet_path: str | Path, map_path: str | Path | None = None) -> Sc
     agents, ego_index, sid, city = _agents(cols, parquet_path)
     if sid is None:
         sid = parquet_path.stem.removeprefix("scenario_")
-    ego = agents.states[ego_index]
-    er = rt.ego_route(ego[:, 0:2], ego[:, 2], agents.valid[ego_index], scene_map.lanes)
-    scene = Scene(
-        meta=SceneMeta(
-            scene_id=str(sid), source="av2", scenario_type="Unlabeled", ability=Ability.NONE,
-            description=f"Argoverse 2 log in {city}" if city else "Argoverse 2 log",
-            dt=DT, town=city or "",
-        ),
-        map=scene_map,
-        agents=agents,
-        ego_index=ego_index,
-        route_lanes=er.route_lanes,
-        route=er.route,
-        commands=er.commands,
+    meta = SceneMeta(
+        scene_id=str(sid), source="av2", scenario_type="Unlabeled", ability=Ability.NONE,
+        description=f"Argoverse 2 log in {city}" if city else "Argoverse 2 log",
+        dt=DT, town=city or "",
     )
-    try:
-        validate_scene(scene)
-    except SceneFormatError as err:
-        raise err.with_source(parquet_path) from None
-    return scene
+    return rt.logged_scene(meta, scene_map, agents, ego_index, parquet_path)
 
 
 # --------------------------------------------------------------------------------------------

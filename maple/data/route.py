@@ -31,10 +31,21 @@ along the ego's own path, so that a turn is announced before the junction, as CA
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from maple.scene.types import Command, Lane, LaneType
+from maple.errors import SceneFormatError
+from maple.scene.types import (
+    AgentTracks,
+    Command,
+    Lane,
+    LaneType,
+    Scene,
+    SceneMap,
+    SceneMeta,
+    validate_scene,
+)
 
 MAX_LANE_DISTANCE = 3.0  # m: farther than this from every lane, a step has no lane
 SWITCH_MARGIN = 0.5  # m: another lane must be this much closer before the ego "switches"
@@ -371,3 +382,18 @@ def ego_route(xy: np.ndarray, yaw: np.ndarray, valid: np.ndarray, lanes: list[La
     steps = lane_per_step(xy, np.asarray(yaw, dtype=np.float64), valid, lanes)
     cmds = commands_from_lanes(xy, valid, steps, lanes, lookahead)
     return EgoRoute(route=route, route_lanes=dedupe(steps), commands=cmds, lane_steps=steps)
+
+
+def logged_scene(meta: SceneMeta, scene_map: SceneMap, agents: AgentTracks, ego_index: int,
+                 source: Path) -> Scene:
+    """A validated Scene from a real log: the ego's route and commands from its logged path on
+    ``scene_map``; a failed check is reported against ``source``."""
+    ego = agents.states[ego_index]
+    er = ego_route(ego[:, 0:2], ego[:, 2], agents.valid[ego_index], scene_map.lanes)
+    scene = Scene(meta=meta, map=scene_map, agents=agents, ego_index=ego_index,
+                  route_lanes=er.route_lanes, route=er.route, commands=er.commands)
+    try:
+        validate_scene(scene)
+    except SceneFormatError as err:
+        raise err.with_source(source) from None
+    return scene

@@ -49,7 +49,6 @@ from typing import Any
 import numpy as np
 
 from maple.data import route as rt
-from maple.errors import SceneFormatError
 from maple.scene.fields import FieldReader, read_json
 from maple.scene.types import (
     DT,
@@ -64,7 +63,6 @@ from maple.scene.types import (
     SceneMeta,
     StopSign,
     TrafficLight,
-    validate_scene,
 )
 
 INVALID_VALUE = -10000.0  # the format's placeholder at invalid steps
@@ -113,27 +111,12 @@ def load_womd(path: str | Path) -> Scene:
         raise r.fail("objects[0].position", "no time steps")
     agents, ego_index = _agents(objects, sdc, S, r)
     scene_map = _map(d, r, S)
-    ego = agents.states[ego_index]
-    er = rt.ego_route(ego[:, 0:2], ego[:, 2], agents.valid[ego_index], scene_map.lanes)
     sid = d.get("scenario_id")
     if not isinstance(sid, str) or not sid:
         sid = path.stem
-    scene = Scene(
-        meta=SceneMeta(scene_id=sid, source="womd", scenario_type="Unlabeled",
-                       ability=Ability.NONE, description=f"Waymo Open Motion scene {sid}",
-                       dt=DT),
-        map=scene_map,
-        agents=agents,
-        ego_index=ego_index,
-        route_lanes=er.route_lanes,
-        route=er.route,
-        commands=er.commands,
-    )
-    try:
-        validate_scene(scene)
-    except SceneFormatError as err:
-        raise err.with_source(path) from None
-    return scene
+    meta = SceneMeta(scene_id=sid, source="womd", scenario_type="Unlabeled",
+                     ability=Ability.NONE, description=f"Waymo Open Motion scene {sid}", dt=DT)
+    return rt.logged_scene(meta, scene_map, agents, ego_index, path)
 
 
 # --------------------------------------------------------------------------------------------
