@@ -92,7 +92,7 @@ EGO_MIX = {Behavior.RULE_COMPLIANT: 0.55, Behavior.CAUTIOUS: 0.15, Behavior.HIGH
            Behavior.AGGRESSIVE: 0.1}
 
 MAX_DECEL = {AgentType.CAR: 8.0, AgentType.TRUCK: 6.5, AgentType.PEDESTRIAN: 3.0,
-             AgentType.CYCLIST: 5.0}
+             AgentType.CYCLIST: 5.0, AgentType.STATIC: 8.0}
 
 
 def draw_behaviors(rng: np.random.Generator, n: int, mix: dict[Behavior, float] | None = None

@@ -46,6 +46,8 @@ from maple.scene.world import A_LAT_REF, ExpertWorld
 DECIDE_EVERY = 5  # steps between lane-change / overtaking decisions (0.5 s)
 STOP_GAP = 1.0  # m, IDM gap kept before stop lines and yield points
 SIGN_STOP_TIME = 0.8  # s at (almost) zero speed to clear a stop sign
+WEAVE_WAVELENGTH = 60.0  # m, distance over which a distracted agent sways once
+WEAVE_K = 2 * np.pi / WEAVE_WAVELENGTH
 
 
 @dataclass
@@ -98,7 +100,9 @@ class ExpertState:
     a lane change left / right; ``overtake``: passing an obstacle with an offset; ``active``:
     on the map now; ``done``: left the map. ``sign_cleared`` is the arc length of the last
     stop sign served; ``yield_front`` the front position the agent plans to stop at (inf: none);
-    ``v_cap`` (inf: none) and ``a_force`` (NaN: none) are script controls.
+    ``v_cap`` (inf: none) and ``a_force`` (NaN: none) are script controls; ``d_rate`` is the
+    lateral speed (m/s) of the last step, which sets the heading relative to the route;
+    ``odo`` the distance driven (m), the phase of the distracted weave.
     """
 
     route: np.ndarray
@@ -121,6 +125,8 @@ class ExpertState:
     yield_front: np.ndarray
     v_cap: np.ndarray
     a_force: np.ndarray
+    d_rate: np.ndarray
+    odo: np.ndarray
     t: float = 0.0
 
     def copy(self) -> ExpertState:
@@ -167,7 +173,8 @@ def init_state(routes, s, v, d=None, active=None) -> ExpertState:
         active=np.ones(A, bool) if active is None else np.asarray(active, bool).copy(),
         done=np.zeros(A, bool), sign_cleared=np.full(A, -np.inf), stop_timer=z.copy(),
         light_stop=np.zeros(A, bool), cooldown=z.copy(), yield_front=np.full(A, np.inf),
-        v_cap=np.full(A, np.inf), a_force=np.full(A, np.nan))
+        v_cap=np.full(A, np.inf), a_force=np.full(A, np.nan), d_rate=z.copy(),
+        odo=z.copy())
 
 
 # ------------------------------------------------------------------------------------------
@@ -179,11 +186,12 @@ def route_frame(world: ExpertWorld, r: np.ndarray, s: np.ndarray
     """Centerline point ``(N, 2)``, unit tangent ``(N, 2)`` and point index ``(N,)`` at arc
     lengths ``s`` on routes ``r`` (linear extrapolation beyond the ends)."""
     u = s * world.inv_h[r]
-    k = np.minimum(np.maximum(u.astype(np.int64), 0), world.n_pts[r] - 2)
+    k = np.minimum(np.maximum(u.astype(np.int64), 0), world.k_max[r])
     f = (u - k)[:, None]
-    p0 = world.pts[r, k]
-    p1 = world.pts[r, k + 1]
-    return p0 + f * (p1 - p0), world.tan[r, k], k
+    flat = r * world.stride + k
+    p0 = world.pts_flat[flat]
+    p1 = world.pts_flat[flat + 1]
+    return p0 + f * (p1 - p0), world.tan_flat[flat], k
 
 
 def _smooth(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -192,22 +200,32 @@ def _smooth(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _lateral(state: ExpertState, params: ExpertParams) -> tuple[np.ndarray, np.ndarray]:
-    """Lateral offset including the distracted weave ``(A,)`` and its rate ``(A,)``."""
-    q, dq = _smooth(state.lat_t / state.lat_T)
-    rate = (state.lat_to - state.lat_from) * dq / state.lat_T
-    w = 2 * np.pi / 7.0
-    weave = params.weave * np.sin(w * state.t + params.wobble_phase)
-    return state.d + weave, rate + params.weave * w * np.cos(w * state.t + params.wobble_phase)
+    """Lateral offset including the distracted weave ``(A,)`` and its actual rate ``(A,)``.
+
+    The weave is a sway over the distance driven (wavelength ``WEAVE_WAVELENGTH``), so that a
+    stopped agent does not move sideways."""
+    ph = WEAVE_K * state.odo + params.wobble_phase
+    return (state.d + params.weave * np.sin(ph),
+            state.d_rate + params.weave * WEAVE_K * state.v * np.cos(ph))
 
 
 def agent_poses(world: ExpertWorld, state: ExpertState, params: ExpertParams) -> np.ndarray:
     """World states ``(A, 5)`` ``[x, y, yaw, speed, accel]`` of all agents (inactive ones too)."""
-    c, t, _ = route_frame(world, state.route, state.s)
-    d, rate = _lateral(state, params)
+    return poses_of(world, state.route, state.s, state.d, state.d_rate, state.odo, state.v,
+                    state.a, params.weave, params.wobble_phase)
+
+
+def poses_of(world: ExpertWorld, route, s, d, d_rate, odo, v, a, weave, phase) -> np.ndarray:
+    """:func:`agent_poses` from logged state fields of any shape ``(N,)`` (``weave`` and
+    ``phase`` broadcast against them): ``(N, 5)``."""
+    c, t, _ = route_frame(world, route, s)
+    ph = WEAVE_K * odo + phase
+    d = d + weave * np.sin(ph)
+    rate = d_rate + weave * WEAVE_K * v * np.cos(ph)
     xy = c + d[:, None] * np.stack([-t[:, 1], t[:, 0]], axis=1)
-    yaw = np.arctan2(t[:, 1], t[:, 0]) + np.arctan2(rate, np.maximum(state.v, 2.0))
+    yaw = np.arctan2(t[:, 1], t[:, 0]) + np.arctan2(rate, np.maximum(v, 2.0))
     yaw = (yaw + np.pi) % (2 * np.pi) - np.pi
-    return np.stack([xy[:, 0], xy[:, 1], yaw, state.v, state.a], axis=1)
+    return np.stack([xy[:, 0], xy[:, 1], yaw, v, a], axis=1)
 
 
 def _idm_term(v, gap, dv, T, s0, a, b):
@@ -254,7 +272,7 @@ def expert_step(world: ExpertWorld, state: ExpertState, params: ExpertParams, st
     d_eff, lat_rate = _lateral(S, P)
     nrm = np.stack([-tng[:, 1], tng[:, 0]], axis=1)
     xy = c + d_eff[:, None] * nrm
-    yaw = np.arctan2(tng[:, 1], tng[:, 0])
+    yaw = np.arctan2(tng[:, 1], tng[:, 0]) + np.arctan2(lat_rate, np.maximum(v, 2.0))
     hdg = np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
     v0 = desired_speed(world, S, P, k)
     L, W = P.length, P.width
@@ -394,12 +412,12 @@ def expert_step(world: ExpertWorld, state: ExpertState, params: ExpertParams, st
     T, s0, am, bc = P.time_headway, P.min_gap, P.max_accel, P.comfort_decel
     ratio = v / v0
     a_free = np.where(ratio <= 1, am * (1 - ratio ** 4), -np.minimum(bc, am * (ratio ** 4 - 1)))
-    t_lead = _idm_term(v, gap_l, v - v_l, T, s0, am, bc)
-    t_stop = _idm_term(v, np.where(must_stop, d_stop, np.inf), v, T,
-                       STOP_GAP, am, bc)
-    t_yield = _idm_term(v, yield_front - front, v, T, STOP_GAP, am, bc)
-    t_end = _idm_term(v, np.where(world.dead_end[r], world.length[r] - front, np.inf), v, T,
-                      STOP_GAP, am, bc)
+    # one IDM call for: the leader, the stop line, the yield point and a dead end
+    gaps = np.stack([gap_l, np.where(must_stop, d_stop, np.inf), yield_front - front,
+                     np.where(world.dead_end[r], world.length[r] - front, np.inf)])
+    dvs = np.stack([v - v_l, v, v, v])
+    s0s = np.stack([s0, np.full(n, STOP_GAP), np.full(n, STOP_GAP), np.full(n, STOP_GAP)])
+    t_lead, t_stop, t_yield, t_end = _idm_term(v, gaps, dvs, T, s0s, am, bc)
     t_lead = np.minimum(t_lead, t_end)
     a_cur = a_free + t_lead
     a_cmd = a_free + np.minimum(np.minimum(t_lead, t_stop), t_yield)
@@ -407,7 +425,7 @@ def expert_step(world: ExpertWorld, state: ExpertState, params: ExpertParams, st
 
     # --- 5. decisions ------------------------------------------------------------------------
     lat_from, lat_to, lat_t, lat_T = S.lat_from, S.lat_to, S.lat_t, S.lat_T
-    route_new, s_new_base = r.copy(), s.copy()
+    route_new, s_new_base, d_base = r.copy(), s.copy(), S.d.copy()
     lc_side, overtake, cooldown = S.lc_side.copy(), S.overtake.copy(), S.cooldown - DT
     if decide and step % DECIDE_EVERY == 0:
         idle = (lat_t >= lat_T) & (cooldown <= 0) & ~P.is_walker & (S.v_cap > 0)
@@ -439,6 +457,7 @@ def expert_step(world: ExpertWorld, state: ExpertState, params: ExpertParams, st
             lat_t = lat_t.copy()
             lat_T = lat_T.copy()
             lat_from[w_] = S.d[w_] - off
+            d_base[w_] = S.d[w_] - off
             lat_to[w_] = 0.0
             lat_t[w_] = 0.0
             lat_T[w_] = P.lc_duration[w_]
@@ -498,6 +517,8 @@ def expert_step(world: ExpertWorld, state: ExpertState, params: ExpertParams, st
     new.route[idx] = route_new
     new.s[idx] = s_next
     new.d[idx] = d_new
+    new.d_rate[idx] = (d_new - d_base) / DT
+    new.odo[idx] = S.odo + travel
     new.v[idx] = v_next
     new.a[idx] = (v_next - v) / DT
     new.lat_from[idx], new.lat_to[idx] = lat_from, lat_to

@@ -4,28 +4,40 @@ Public API::
 
     SCENARIO_TYPES: dict[str, ScenarioSpec]          # name -> ability, layout, description
     list_scenario_types() -> list[str]
-    generate_scene(scenario_type, seed, *, duration_s=15.0, randomize_pose=True) -> Scene
-    generate_scenes(types, n, seed, *, duration_s=15.0) -> Iterator[Scene]
+    generate_scene(scenario_type, seed, *, duration_s=15.0, randomize_pose=True,
+                   reject_unsafe=True) -> Scene
+    generate_scene_report(scenario_type, seed, **same) -> (Scene, report dict)
+    scene_plan(types, n, seed) -> list[(scenario_type, seed)]   # scene i of a batch
+    generate_scenes(types, n, seed, *, duration_s=15.0, workers=1) -> Iterator[Scene]
     scene_seed(scenario_type, seed) -> int           # the stable per-scene RNG seed
 
 A scene is seeded by a stable hash (BLAKE2b) of ``(scenario_type, seed)`` into a
 ``numpy.random.Generator(PCG64)``; no global random state is used, so the same arguments give
-the same scene byte for byte (:func:`maple.scene.io.dumps`). Logged values are quantized
-(positions to 1 mm, yaw to 1e-4 rad, speed and acceleration to 1e-3) so that JSON files stay
-small and round trips are exact. The scene is simulated in the layout's canonical frame and
-then placed with a random rigid transform (``randomize_pose``).
+the same scene byte for byte (:func:`maple.scene.io.dumps`), whatever the number of worker
+processes. Logged values are quantized (positions to 1 mm, yaw to 1e-4 rad, speed and
+acceleration to 1e-3) so that JSON files stay small and round trips are exact. The scene is
+simulated in the layout's canonical frame and then placed with a random rigid transform
+(``randomize_pose``).
+
+Safety of the logs: the expert alone is collision free in almost every scene (the raw rate is
+measured by the slow test and ``benchmarks/bench_generate.py``). As a last line of defence,
+``reject_unsafe`` re-draws a scene whose log still has a collision or a red-light run, with up
+to ``MAX_ATTEMPTS - 1`` deterministic sub-seeds of ``(scenario_type, seed)``; the scene keeps
+its id and seed. ``reject_unsafe=False`` returns the first draw (the raw expert).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
+import multiprocessing as mp
 from collections.abc import Iterator
 
 import numpy as np
 
 from maple.errors import MapleInputError
 from maple.scene import roads
+from maple.scene.checks import count_violations
 from maple.scene.scenarios import SCENARIOS, ScenarioContext, ScenarioSpec
 from maple.scene.types import (
     DT,
@@ -45,6 +57,8 @@ from maple.scene.world import ExpertWorld, build_world
 SCENARIO_TYPES: dict[str, ScenarioSpec] = {s.name: s for s in SCENARIOS}
 DEFAULT_DURATION_S = 15.0
 MIN_DURATION_S = 8.5  # 4 history frames at 2 Hz + 8 rollout steps at 2 Hz + 3 s supervision
+MAX_ATTEMPTS = 4  # draws of one scene under ``reject_unsafe``
+CHUNK = 8  # scenes per task of the worker pool
 
 
 def list_scenario_types() -> list[str]:
@@ -52,9 +66,11 @@ def list_scenario_types() -> list[str]:
     return list(SCENARIO_TYPES)
 
 
-def scene_seed(scenario_type: str, seed: int) -> int:
-    """A stable 64-bit seed for ``(scenario_type, seed)`` (BLAKE2b, not Python's ``hash``)."""
-    h = hashlib.blake2b(f"{scenario_type}:{int(seed)}".encode(), digest_size=8)
+def scene_seed(scenario_type: str, seed: int, attempt: int = 0) -> int:
+    """A stable 64-bit seed for ``(scenario_type, seed)`` (BLAKE2b, not Python's ``hash``);
+    ``attempt`` > 0 gives the sub-seeds of re-draws."""
+    key = f"{scenario_type}:{int(seed)}" + (f"#{int(attempt)}" if attempt else "")
+    h = hashlib.blake2b(key.encode(), digest_size=8)
     return int.from_bytes(h.digest(), "little")
 
 
@@ -81,22 +97,17 @@ def _with_lights(layout: roads.RoadLayout, states: np.ndarray) -> SceneMap:
     return dataclasses.replace(layout.map, traffic_lights=lights)
 
 
-def generate_scene(scenario_type: str, seed: int, *, duration_s: float = DEFAULT_DURATION_S,
-                   randomize_pose: bool = True) -> Scene:
-    """Generates one scene of ``scenario_type`` (see :func:`list_scenario_types`).
-
-    ``duration_s`` must be at least 8.5 s (a 4-frame history, an 8-step rollout at 2 Hz and
-    3 s of supervision beyond it). Raises :class:`~maple.errors.MapleInputError` for an
-    unknown type or a too-short duration.
-    """
+def _check_type(scenario_type: str, field: str) -> ScenarioSpec:
     spec = SCENARIO_TYPES.get(scenario_type)
     if spec is None:
         raise MapleInputError(f"unknown scenario type {scenario_type!r}; valid types: "
-                              f"{', '.join(SCENARIO_TYPES)}", field="scenario_type")
-    if not (duration_s >= MIN_DURATION_S and np.isfinite(duration_s)):
-        raise MapleInputError(f"duration must be at least {MIN_DURATION_S} s, got {duration_s}",
-                              field="duration_s")
-    rng = np.random.Generator(np.random.PCG64(scene_seed(scenario_type, seed)))
+                              f"{', '.join(SCENARIO_TYPES)}", field=field)
+    return spec
+
+
+def _draw(spec: ScenarioSpec, seed: int, attempt: int, duration_s: float,
+          randomize_pose: bool) -> Scene:
+    rng = np.random.Generator(np.random.PCG64(scene_seed(spec.name, seed, attempt)))
     S = int(round(duration_s / DT)) + 1
     ctx = ScenarioContext(rng, S, _world_for)
     spec.setup(ctx)
@@ -104,21 +115,96 @@ def generate_scene(scenario_type: str, seed: int, *, duration_s: float = DEFAULT
     return _assemble(spec, seed, ctx, states, valid, log, randomize_pose)
 
 
-def generate_scenes(types: list[str] | None, n: int, seed: int, *,
-                    duration_s: float = DEFAULT_DURATION_S) -> Iterator[Scene]:
-    """``n`` scenes round-robin over ``types`` (None: all); scene i uses a seed derived from
-    ``(seed, i)``."""
+def generate_scene_report(scenario_type: str, seed: int, *,
+                          duration_s: float = DEFAULT_DURATION_S, randomize_pose: bool = True,
+                          reject_unsafe: bool = True) -> tuple[Scene, dict]:
+    """:func:`generate_scene` plus a report ``{"attempts", "raw", "final"}``: the number of
+    draws, and the :func:`~maple.scene.checks.count_violations` of the first draw (the raw
+    expert) and of the returned scene."""
+    spec = _check_type(scenario_type, "scenario_type")
+    if not (duration_s >= MIN_DURATION_S and np.isfinite(duration_s)):
+        raise MapleInputError(f"duration must be at least {MIN_DURATION_S} s, got {duration_s}",
+                              field="duration_s")
+    raw = None
+    for attempt in range(MAX_ATTEMPTS if reject_unsafe else 1):
+        scene = _draw(spec, seed, attempt, duration_s, randomize_pose)
+        counts = count_violations(scene)
+        raw = counts if raw is None else raw
+        if counts["collisions"] == 0 and counts["red_light_runs"] == 0:
+            break
+    return scene, {"attempts": attempt + 1, "raw": raw, "final": counts}
+
+
+def generate_scene(scenario_type: str, seed: int, *, duration_s: float = DEFAULT_DURATION_S,
+                   randomize_pose: bool = True, reject_unsafe: bool = True) -> Scene:
+    """Generates one scene of ``scenario_type`` (see :func:`list_scenario_types`).
+
+    ``duration_s`` must be at least 8.5 s (a 4-frame history, an 8-step rollout at 2 Hz and
+    3 s of supervision beyond it). ``reject_unsafe`` re-draws a scene whose log has a
+    collision or a red-light run (see the module docstring). Raises
+    :class:`~maple.errors.MapleInputError` for an unknown type or a too-short duration.
+    """
+    spec = _check_type(scenario_type, "scenario_type")
+    if not reject_unsafe:
+        if not (duration_s >= MIN_DURATION_S and np.isfinite(duration_s)):
+            raise MapleInputError(f"duration must be at least {MIN_DURATION_S} s, got "
+                                  f"{duration_s}", field="duration_s")
+        return _draw(spec, seed, 0, duration_s, randomize_pose)
+    return generate_scene_report(scenario_type, seed, duration_s=duration_s,
+                                 randomize_pose=randomize_pose)[0]
+
+
+def scene_plan(types: list[str] | None, n: int, seed: int) -> list[tuple[str, int]]:
+    """The ``(scenario_type, seed)`` of scene ``i`` of a batch of ``n``, round-robin over
+    ``types`` (None: all); scene i's seed is a stable hash of ``(seed, i)``."""
     types = list_scenario_types() if types is None else list(types)
     for t in types:
-        if t not in SCENARIO_TYPES:
-            raise MapleInputError(f"unknown scenario type {t!r}; valid types: "
-                                  f"{', '.join(SCENARIO_TYPES)}", field="types")
+        _check_type(t, "types")
     if not types:
         raise MapleInputError("no scenario types given", field="types")
-    for i in range(n):
+    out = []
+    for i in range(int(n)):
         h = hashlib.blake2b(f"{int(seed)}/{i}".encode(), digest_size=4)
-        yield generate_scene(types[i % len(types)], int.from_bytes(h.digest(), "little"),
-                             duration_s=duration_s)
+        out.append((types[i % len(types)], int.from_bytes(h.digest(), "little")))
+    return out
+
+
+def _generate_chunk(args: tuple) -> list:
+    plan, duration_s, reject_unsafe, with_report = args
+    out = []
+    for t, sd in plan:
+        sc, rep = generate_scene_report(t, sd, duration_s=duration_s, reject_unsafe=reject_unsafe)
+        out.append((sc, rep) if with_report else sc)
+    return out
+
+
+def generate_scenes(types: list[str] | None, n: int, seed: int, *,
+                    duration_s: float = DEFAULT_DURATION_S, workers: int = 1,
+                    reject_unsafe: bool = True, with_report: bool = False) -> Iterator:
+    """``n`` scenes of :func:`scene_plan` in order (``(scene, report)`` pairs with
+    ``with_report``, see :func:`generate_scene_report`).
+
+    ``workers`` > 1 generates chunks of ``CHUNK`` scenes in a pool of spawned processes; the
+    scenes are the same whatever the number of workers.
+    """
+    plan = scene_plan(types, n, seed)
+    if not (duration_s >= MIN_DURATION_S and np.isfinite(duration_s)):
+        raise MapleInputError(f"duration must be at least {MIN_DURATION_S} s, got {duration_s}",
+                              field="duration_s")
+    return _iter_scenes(plan, duration_s, int(workers), reject_unsafe, with_report)
+
+
+def _iter_scenes(plan: list[tuple[str, int]], duration_s: float, workers: int,
+                 reject_unsafe: bool, with_report: bool) -> Iterator:
+    jobs = [(plan[i:i + CHUNK], duration_s, reject_unsafe, with_report)
+            for i in range(0, len(plan), CHUNK)]
+    if workers <= 1 or len(jobs) <= 1:
+        for job in jobs:
+            yield from _generate_chunk(job)
+        return
+    with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
+        for part in pool.imap(_generate_chunk, jobs):
+            yield from part
 
 
 # -------------------------------------------------------------------------------------------
@@ -236,7 +322,8 @@ def _assemble(spec: ScenarioSpec, seed: int, ctx: ScenarioContext, states: np.nd
         if a == 0:
             ids.append("ego")
             continue
-        kind = {AgentType.PEDESTRIAN: "ped", AgentType.CYCLIST: "cyc"}.get(spec_a.type, "veh")
+        kind = {AgentType.PEDESTRIAN: "ped", AgentType.CYCLIST: "cyc",
+                AgentType.STATIC: "obj"}.get(spec_a.type, "veh")
         scripted = any(sc.agent == a for sc in ctx.scripts) or bool(
             spec_a.overrides.get("ignore_lights") or spec_a.overrides.get("ignore_yield"))
         prefix = "actor_" if scripted else ("static_" if spec_a.static and not scripted else "")

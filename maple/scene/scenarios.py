@@ -80,6 +80,20 @@ def _lane_name(k: int, n: int) -> str:
     return "right" if k == 0 else ("left" if k == n - 1 else "middle")
 
 
+OBJECT_SIZES = {  # (length, width) ranges of static objects (m)
+    "cone": ((0.3, 0.4), (0.3, 0.4)),
+    "barrier": ((1.4, 2.0), (0.4, 0.6)),
+    "debris": ((0.4, 1.0), (0.3, 0.8)),
+}
+
+
+def _static_object(ctx: SceneBuilder, route: int, s: float, d: float, what: str) -> int:
+    """A STATIC agent (cone, barrier or debris) of a realistic size at ``(s, d)`` on ``route``."""
+    (l0, l1), (w0, w1) = OBJECT_SIZES[what]
+    return ctx.add(route, s, 0.0, AgentType.STATIC, Behavior.UNKNOWN, static=True, d=d,
+                   length=ctx.u(l0, l1), width=ctx.u(w0, w1))
+
+
 def _background_straight(ctx: SceneBuilder, n_lanes: int, n_opp: int, density: float,
                          speed: float, skip: tuple[int, ...] = (), s_max: float = 330.0,
                          opp_s0: float = 0.0, opp_spawn: int = 10) -> None:
@@ -115,12 +129,15 @@ def _obstacle_scenario(kind: str, two_ways: bool) -> Callable[[ScenarioContext],
             for i in range(m):
                 ctx.add(r, s_obs + 6.5 * i, 0.0, static=True, d=ctx.u(-0.4, 0.4),
                         behavior=Behavior.UNKNOWN)
+            # debris before and after the wrecks (clear of their boxes)
+            for s_d in (s_obs - ctx.u(3.8, 5.0), s_obs + 6.5 * (m - 1) + ctx.u(3.8, 5.0)):
+                _static_object(ctx, r, s_d, ctx.u(-1.0, 1.0), "debris")
             ctx.words.update(count=m)
         elif kind == "construction":
             ctx.add(r, s_obs, 0.0, AgentType.TRUCK, static=True, d=ctx.u(-0.3, 0.3),
-                    behavior=Behavior.UNKNOWN)
-            ctx.add(r, s_obs + 11.0, 0.0, static=True, d=ctx.u(-0.6, 0.0),
-                    behavior=Behavior.UNKNOWN)
+                    behavior=Behavior.UNKNOWN)  # the work truck, then a barrier and a cone
+            _static_object(ctx, r, s_obs + 11.0, ctx.u(-0.6, 0.0), "barrier")
+            _static_object(ctx, r, s_obs + 13.5, ctx.u(-0.6, 0.0), "cone")
         elif kind == "parked":
             off = ctx.u(-1.2, -0.7)
             ctx.add(r, s_obs, 0.0, static=True, d=off, behavior=Behavior.UNKNOWN)
@@ -222,8 +239,8 @@ def _cut_in(parking: bool) -> Callable[[ScenarioContext], None]:
                     behavior=Behavior.UNKNOWN)
         cut = ctx.add(r, s_c, 0.0, behavior=Behavior.AGGRESSIVE, d=off,
                       overrides=dict(can_change_lanes=False, can_overtake=False,
-                                     ignore_yield=True))
-        ctx.agents[cut].static = True
+                                     ignore_yield=True, passable=False))
+        ctx.agents[cut].static = True  # parked until released (but not an obstacle to pass)
         dist = ctx.u(18.0, 28.0)
         ctx.scripts.append(Script(agent=cut, ego_s=s_c, ego_within=(1e9, 0.0, dist),
                                   release=True, lateral_to=0.0, lateral_T=ctx.u(2.5, 3.5)))

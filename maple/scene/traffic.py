@@ -16,10 +16,10 @@ from maple.scene.behavior import EGO_MIX, draw_behaviors
 from maple.scene.expert import (
     ExpertParams,
     ExpertState,
-    agent_poses,
     expert_step,
     init_state,
     make_params,
+    poses_of,
     route_frame,
 )
 from maple.scene.roads import RoadLayout
@@ -31,6 +31,7 @@ SIZES = {  # (length, width) ranges per type
     AgentType.TRUCK: ((6.5, 9.0), (2.3, 2.5)),
     AgentType.PEDESTRIAN: ((0.4, 0.6), (0.5, 0.7)),
     AgentType.CYCLIST: ((1.7, 1.9), (0.6, 0.8)),
+    AgentType.STATIC: ((0.3, 0.4), (0.3, 0.4)),  # a traffic cone; scenarios size others
 }
 MAX_AGENTS = 40
 
@@ -213,25 +214,29 @@ class SceneBuilder:
             if a.static:
                 st.v_cap[i] = 0.0
                 st.v[i] = 0.0
-        states = np.zeros((A, S, 5))
-        valid = np.zeros((A, S), bool)
-        routes = np.zeros((A, S), np.int64)
-        ss = np.zeros((A, S))
-        lc = np.zeros((A, S), np.int8)
+        valid = np.zeros((S, A), bool)
+        routes = np.zeros((S, A), np.int64)
+        lc = np.zeros((S, A), np.int8)
+        fields = ("s", "d", "d_rate", "odo", "v", "a")
+        logs = {k: np.zeros((S, A)) for k in fields}
         pending = [i for i, a in enumerate(ag) if a.spawn_step > 0]
         for step in range(S):
             if pending:
                 pending = self._spawn(st, pending, step)
             self._run_scripts(st, P, step)
-            pose = agent_poses(w, st, P)
-            states[:, step] = pose
-            valid[:, step] = st.active
-            routes[:, step] = st.route
-            ss[:, step] = st.s
-            lc[:, step] = st.lc_side
+            valid[step] = st.active
+            routes[step] = st.route
+            lc[step] = st.lc_side
+            for k in fields:
+                logs[k][step] = getattr(st, k)
             if step < S - 1:
                 st = expert_step(w, st, P, step)
-        return states, valid, P, {"route": routes, "s": ss, "lc_side": lc}
+        flat = {k: v.ravel() for k, v in logs.items()}
+        states = poses_of(w, routes.ravel(), flat["s"], flat["d"], flat["d_rate"], flat["odo"],
+                          flat["v"], flat["a"], np.tile(P.weave, S), np.tile(P.wobble_phase, S))
+        states = states.reshape(S, A, 5).transpose(1, 0, 2).copy()
+        return states, valid.T.copy(), P, {"route": routes.T.copy(), "s": logs["s"].T.copy(),
+                                           "lc_side": lc.T.copy()}
 
     def _spawn(self, st: ExpertState, pending: list[int], step: int) -> list[int]:
         left = []

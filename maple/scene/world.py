@@ -89,6 +89,11 @@ class ExpertWorld:
 
     def __post_init__(self) -> None:
         self.inv_h = (self.n_pts - 1) / np.maximum(self.length, 1e-9)  # (R,) 1 / point spacing
+        # flat views for fast gathers: point (r, k) is row r * stride + k
+        self.stride = self.pts.shape[1]
+        self.pts_flat = self.pts.reshape(-1, 2)
+        self.tan_flat = self.tan.reshape(-1, 2)
+        self.k_max = self.n_pts - 2  # (R,) last segment index
 
     @property
     def num_routes(self) -> int:

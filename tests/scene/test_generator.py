@@ -11,8 +11,10 @@ from maple.scene.generator import (
     MIN_DURATION_S,
     SCENARIO_TYPES,
     generate_scene,
+    generate_scene_report,
     generate_scenes,
     list_scenario_types,
+    scene_plan,
 )
 from maple.scene.io import dumps, loads
 from maple.scene.types import Ability, AgentType, Behavior, Command, validate_scene
@@ -120,20 +122,48 @@ def test_behavior_labels_give_different_speeds():
     assert np.mean(agg) > np.mean(cau) + 1.0
 
 
+def test_scene_plan_and_workers_give_the_same_scenes():
+    plan = scene_plan(["Accident", "T_Junction", "HighwayCutIn"], 5, seed=3)
+    assert [t for t, _ in plan] == ["Accident", "T_Junction", "HighwayCutIn"] * 1 + [
+        "Accident", "T_Junction"]
+    assert plan == scene_plan(["Accident", "T_Junction", "HighwayCutIn"], 5, seed=3)
+    one = [dumps(s) for s in generate_scenes(["Accident", "T_Junction"], 3, 5, duration_s=9.0)]
+    two = [dumps(s) for s in generate_scenes(["Accident", "T_Junction"], 3, 5, duration_s=9.0,
+                                             workers=2)]
+    assert one == two
+    t, sd = scene_plan(["Accident", "T_Junction"], 3, 5)[2]
+    assert one[2] == dumps(generate_scene(t, sd, duration_s=9.0))
+
+
+def test_static_objects_in_construction_and_accident():
+    for name in ("ConstructionObstacle", "Accident"):
+        ag = generate_scene(name, 2).agents
+        static = ag.types == int(AgentType.STATIC)
+        assert static.any(), name
+        assert (ag.length[static] <= 2.0).all() and (ag.states[static, :, 3] == 0).all()
+
+
 @pytest.mark.slow
 def test_expert_logs_are_collision_free_and_obey_lights():
     """~12 scenes per type: collisions between any two valid agents and red-light / stop-sign
-    violations by expert-driven agents in the generator's own logs."""
+    violations by expert-driven agents in the generator's own logs. The final logs (after the
+    generator's re-draws) must be clean; the raw expert rate (first draws) is reported and must
+    stay at most the measured 0.5% of scenes."""
     per_type = 12
-    totals = {"collisions": 0, "red_light_runs": 0, "stop_sign_violations": 0}
-    bad = []
+    kinds = ("collisions", "red_light_runs", "stop_sign_violations")
+    raw, final = dict.fromkeys(kinds, 0), dict.fromkeys(kinds, 0)
+    raw_bad, bad = [], []
     shapely = pytest.importorskip("shapely.geometry")
     for t in TYPES:
         for seed in range(per_type):
-            sc = generate_scene(t, 1000 + seed)
+            sc, rep = generate_scene_report(t, 1000 + seed)
+            for k in kinds:
+                raw[k] += rep["raw"][k]
+                final[k] += rep["final"][k]
+            if rep["raw"]["collisions"] or rep["raw"]["red_light_runs"]:
+                raw_bad.append((sc.meta.scene_id, rep["raw"]))
             v = count_violations(sc)
-            for k in totals:
-                totals[k] += v[k]
+            assert v == rep["final"]
             if any(v.values()):
                 bad.append((sc.meta.scene_id, v))
             for i, j, s in collision_pairs(sc):  # confirm with shapely
@@ -142,7 +172,8 @@ def test_expert_logs_are_collision_free_and_obey_lights():
                 pj = shapely.Polygon(box_corners(*st[j, s, :3], ag.length[j], ag.width[j]))
                 assert pi.intersection(pj).area > 0
     n = per_type * len(TYPES)
-    print(f"{n} scenes: {totals}")
-    assert totals["collisions"] <= 0.01 * n, bad
-    assert totals["red_light_runs"] == 0, bad
-    assert totals["stop_sign_violations"] <= 0.01 * n, bad
+    print(f"\n{n} scenes: raw expert {raw} ({len(raw_bad)} unsafe scenes: {raw_bad}); "
+          f"final {final}")
+    assert len(raw_bad) <= 0.005 * n, raw_bad
+    assert final["collisions"] == 0 and final["red_light_runs"] == 0, bad
+    assert final["stop_sign_violations"] <= 0.01 * n, bad
