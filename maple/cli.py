@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -61,9 +62,11 @@ def scenes_generate(
                                                      "from (seed, i).")] = 0,
     fmt: Annotated[str, typer.Option("--format", help="File format: json or json.gz.")
                    ] = "json.gz",
+    workers: Annotated[int, typer.Option(
+        "--workers", min=0, help="Worker processes (0: one per CPU core, up to 8). Scenes are "
+                                 "identical whatever the number.")] = 0,
 ) -> None:
     """Generate N scenes with the built-in scenario generator and print their summary."""
-    from maple.scene.checks import count_violations
     from maple.scene.generator import generate_scenes, list_scenario_types
     from maple.scene.io import save_scene
     from maple.scene.summary import format_set_summary, scene_summary
@@ -77,18 +80,29 @@ def scenes_generate(
         if t not in valid:
             raise MapleInputError(f"unknown scenario type {t!r}; valid types: {', '.join(valid)}",
                                   field="--types")
+    if workers == 0:
+        workers = 1 if n < 16 else max(1, min(8, os.cpu_count() or 1))
     out.mkdir(parents=True, exist_ok=True)
-    summaries, collisions, red_lights = [], 0, 0
-    for scene in _progress(generate_scenes(chosen, n, seed), n, "generate"):
+    summaries = []
+    raw = {"collisions": 0, "red_light_runs": 0, "stop_sign_violations": 0}
+    final = dict(raw)
+    redrawn = 0
+    stream = generate_scenes(chosen, n, seed, workers=workers, with_report=True)
+    for scene, report in _progress(stream, n, "generate"):
         save_scene(scene, _scene_path(out, scene.meta.scene_id, fmt))
         summaries.append(scene_summary(scene, _roles(scene)))
-        v = count_violations(scene)
-        collisions += v["collisions"]
-        red_lights += v["red_light_runs"]
-    agg = _write_set_summary(out, summaries, {"expert_log_collisions": collisions,
-                                              "expert_log_red_light_runs": red_lights})
+        redrawn += report["attempts"] > 1
+        for k in raw:
+            raw[k] += report["raw"][k]
+            final[k] += report["final"][k]
+    agg = _write_set_summary(out, summaries, {"expert_log_violations": final,
+                                              "raw_expert_violations": raw,
+                                              "redrawn_scenes": redrawn})
     typer.echo(format_set_summary(agg))
-    typer.echo(f"expert logs:       {collisions} collisions, {red_lights} red-light runs")
+    typer.echo(f"expert logs:       {final['collisions']} collisions, "
+               f"{final['red_light_runs']} red-light runs, {final['stop_sign_violations']} "
+               f"stop-sign violations ({redrawn} scenes re-drawn; first draws had "
+               f"{raw['collisions']} / {raw['red_light_runs']} / {raw['stop_sign_violations']})")
     typer.echo(f"wrote {n} scenes to {out}")
 
 
