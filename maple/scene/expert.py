@@ -48,6 +48,7 @@ STOP_GAP = 1.0  # m, IDM gap kept before stop lines and yield points
 SIGN_STOP_TIME = 0.8  # s at (almost) zero speed to clear a stop sign
 WEAVE_WAVELENGTH = 60.0  # m, distance over which a distracted agent sways once
 WEAVE_K = 2 * np.pi / WEAVE_WAVELENGTH
+WALKER_LOOK = 30.0  # m, how far pedestrians look for agents ahead
 
 
 @dataclass
@@ -129,12 +130,44 @@ class ExpertState:
     odo: np.ndarray
     t: float = 0.0
 
+    def __post_init__(self) -> None:
+        # the float fields are rows of one (F, A) buffer, so that copying or selecting agents
+        # is one array operation
+        buf = np.stack([np.asarray(getattr(self, k), float) for k in _FLOAT_FIELDS])
+        self._set_buf(buf)
+
+    def _set_buf(self, buf: np.ndarray) -> None:
+        self._buf = buf
+        for i, k in enumerate(_FLOAT_FIELDS):
+            setattr(self, k, buf[i])
+
+    def _packed(self) -> np.ndarray:
+        """The float buffer, re-packed if a float field was rebound to another array."""
+        buf = self._buf
+        if not all(getattr(self, k).base is buf for k in _FLOAT_FIELDS):
+            buf = np.stack([np.asarray(getattr(self, k), float) for k in _FLOAT_FIELDS])
+            self._set_buf(buf)
+        return buf
+
+    @classmethod
+    def _from(cls, buf: np.ndarray, others: dict, t: float) -> ExpertState:
+        st = cls.__new__(cls)
+        st._set_buf(buf)
+        for k, val in others.items():
+            setattr(st, k, val)
+        st.t = t
+        return st
+
     def copy(self) -> ExpertState:
-        return ExpertState(**{k: getattr(self, k).copy() for k in _STATE_FIELDS}, t=self.t)
+        return ExpertState._from(self._packed().copy(),
+                                 {k: getattr(self, k).copy() for k in _OTHER_FIELDS}, self.t)
 
 
 _PARAM_FIELDS = tuple(f.name for f in dataclasses.fields(ExpertParams))
 _STATE_FIELDS = tuple(f.name for f in dataclasses.fields(ExpertState) if f.name != "t")
+_FLOAT_FIELDS = ("s", "d", "v", "a", "lat_from", "lat_to", "lat_t", "lat_T", "sign_cleared",
+                 "stop_timer", "cooldown", "yield_front", "v_cap", "a_force", "d_rate", "odo")
+_OTHER_FIELDS = tuple(k for k in _STATE_FIELDS if k not in _FLOAT_FIELDS)
 
 
 def make_params(rng: np.random.Generator, types, behavior, length, width, **overrides
@@ -286,35 +319,52 @@ def expert_step(world: ExpertWorld, state: ExpertState, params: ExpertParams, st
     two_way = (P.can_overtake & (lane_k >= 0) & np.isfinite(world.opp_offset[lane_k])
                & ~np.isfinite(world.nb_offset[lane_k, 0]))
     look = np.where(two_way, 150.0, look)  # passing needs to see oncoming traffic far ahead
+    look = np.where(P.is_walker, WALKER_LOOK, look)
+    # agents held in place (parked, waiting for a script) perceive nothing: they cannot move
+    held = (S.v_cap <= 0) & (v < 1e-3)
+    look = np.where(held, 0.0, look)
     cand = dist2 < (look ** 2)[:, None]
     np.fill_diagonal(cand, False)
     ii, jj = np.nonzero(cand)
-    ri, si = r[ii], s[ii]
-    pj = xy[jj]
-    s_est = si + (diff[ii, jj] * tng[ii]).sum(1)
-    for _ in range(2):
-        cc, tt, _ = route_frame(world, ri, s_est)
-        s_est = s_est + ((pj - cc) * tt).sum(1)
+    # one gather per side: observed j [x, y, hdg x, hdg y, L, W, v, lat_to - d, walker] and
+    # observer i [s, tng x, tng y, W, walker]
+    walker_f = P.is_walker.astype(float)
+    Fj = np.stack([xy[:, 0], xy[:, 1], hdg[:, 0], hdg[:, 1], L, W, v, S.lat_to - S.d,
+                   walker_f], axis=1)[jj]
+    Fi = np.stack([s, tng[:, 0], tng[:, 1], W, walker_f], axis=1)[ii]
+    ri, si = r[ii], Fi[:, 0]
+    pj = Fj[:, 0:2]
+    dxy = pj - xy[ii]
+    s_est = si + (dxy[:, 0] * Fi[:, 1] + dxy[:, 1] * Fi[:, 2])
+    cc, tt, _ = route_frame(world, ri, s_est)
+    corr = ((pj - cc) * tt).sum(1)
+    s_est = s_est + corr
+    bend = np.flatnonzero(np.abs(corr) > 1e-6)  # refine where the route bends
+    if len(bend):
+        cb, tb, _ = route_frame(world, ri[bend], s_est[bend])
+        s_est[bend] += ((pj[bend] - cb) * tb).sum(1)
     cc, tt, _ = route_frame(world, ri, s_est)
     e = pj - cc
     res = (e * tt).sum(1)
     lat = tt[:, 0] * e[:, 1] - tt[:, 1] * e[:, 0]
     ok = (np.abs(res) < 1.0) & (s_est > -5.0) & (s_est < world.length[ri] + 5.0)
     dsij = s_est + res - si
-    cosd = (hdg[jj] * tt).sum(1)
-    sind = tt[:, 0] * hdg[jj, 1] - tt[:, 1] * hdg[jj, 0]
-    hl = 0.5 * (np.abs(cosd) * L[jj] + np.abs(sind) * W[jj])
-    hw = 0.5 * (np.abs(sind) * L[jj] + np.abs(cosd) * W[jj])
-    vlon = v[jj] * cosd
-    lat_fut = lat + (S.lat_to[jj] - S.d[jj]) * cosd
-    lat_pred = lat + v[jj] * sind * np.where(P.is_walker[jj], 1.0, 0.5)
+    hj_x, hj_y, L_j, W_j, v_j = Fj[:, 2], Fj[:, 3], Fj[:, 4], Fj[:, 5], Fj[:, 6]
+    cosd = hj_x * tt[:, 0] + hj_y * tt[:, 1]
+    sind = tt[:, 0] * hj_y - tt[:, 1] * hj_x
+    acos, asin = np.abs(cosd), np.abs(sind)
+    hl = 0.5 * (acos * L_j + asin * W_j)
+    hw = 0.5 * (asin * L_j + acos * W_j)
+    vlon = v_j * cosd
+    lat_fut = lat + Fj[:, 7] * cosd
+    lat_pred = lat + v_j * sind * (0.5 + 0.5 * Fj[:, 8])
     lo_j = np.minimum(np.minimum(lat, lat_fut), lat_pred) - hw
     hi_j = np.maximum(np.maximum(lat, lat_fut), lat_pred) + hw
-    margin = np.where(P.is_walker[jj] | P.is_walker[ii], 0.5, 0.3)
+    margin = 0.3 + 0.2 * np.maximum(Fj[:, 8], Fi[:, 4])
+    half_i = Fi[:, 3] / 2 + margin
 
     def overlaps(center: np.ndarray) -> np.ndarray:
-        half = W[ii] / 2 + margin
-        return ok & (hi_j > center - half) & (lo_j < center + half)
+        return ok & (hi_j > center - half_i) & (lo_j < center + half_i)
 
     # while manoeuvring laterally, the footprint 0.5 s ahead counts (so a car pulling out from
     # behind an obstacle is not held by the obstacle it is steering away from)
@@ -361,9 +411,22 @@ def expert_step(world: ExpertWorld, state: ExpertState, params: ExpertParams, st
     stop_front = np.where(must_stop, s_line, np.inf)
 
     # --- 4. conflicts ------------------------------------------------------------------------
-    CS = world.conf_s[r[:, None], r[None, :]]
-    ci_, cj_ = np.nonzero(np.isfinite(CS))
-    yield_front = np.full(n, np.inf)
+    # evaluated at 5 Hz (odd steps keep the yield points of the step before); only pairs both
+    # of which are within reach of the conflict point (40 m + 5 s of travel), not past it yet
+    if step % 2 == 1 or not world.has_conflicts:
+        ci_ = np.zeros(0, np.int64)
+        yield_front = S.yield_front.copy() if world.has_conflicts else np.full(n, np.inf)
+    else:
+        CS = world.conf_s[r[:, None], r[None, :]]
+        reach = 40.0 + 5.0 * v
+        rear = s - L / 2
+        CT = CS.T
+        with np.errstate(invalid="ignore"):
+            near = ((CS - front[:, None] < reach[:, None])
+                    & (CT - front[None, :] < reach[None, :])
+                    & (CS - rear[:, None] > -10.0) & (CT - rear[None, :] > -10.0))
+        ci_, cj_ = np.nonzero(near)
+        yield_front = np.full(n, np.inf)
     if len(ci_):
         a_, b_ = ci_, cj_
         c_i = CS[a_, b_]
@@ -515,32 +578,35 @@ def expert_step(world: ExpertWorld, state: ExpertState, params: ExpertParams, st
 
     idx = act
     new.route[idx] = route_new
-    new.s[idx] = s_next
-    new.d[idx] = d_new
-    new.d_rate[idx] = (d_new - d_base) / DT
-    new.odo[idx] = S.odo + travel
-    new.v[idx] = v_next
-    new.a[idx] = (v_next - v) / DT
-    new.lat_from[idx], new.lat_to[idx] = lat_from, lat_to
-    new.lat_t[idx], new.lat_T[idx] = lat_t, lat_T
-    new.lc_side[idx], new.overtake[idx], new.cooldown[idx] = lc_side, overtake, cooldown
-    new.stop_timer[idx] = timer
-    new.sign_cleared[idx] = np.where(cleared, s_line, S.sign_cleared)
+    new._packed()[:, idx] = np.stack([  # the float fields, in _FLOAT_FIELDS order
+        s_next, d_new, v_next, (v_next - v) / DT, lat_from, lat_to, lat_t, lat_T,
+        np.where(cleared, s_line, S.sign_cleared), timer, cooldown, yield_front, S.v_cap,
+        S.a_force, (d_new - d_base) / DT, S.odo + travel])
+    new.lc_side[idx], new.overtake[idx] = lc_side, overtake
     new.light_stop[idx] = must_light
-    new.yield_front[idx] = yield_front
     new.done[idx] = (s_next > world.length[route_new] - 0.5) & ~world.dead_end[route_new]
     new.active[idx] = ~new.done[idx]
     new.t = state.t + DT
     return new
 
 
+_SELECTED: list = [None, b"", None]  # (params, active set, selection): the last selection
+
+
 def _select(p: ExpertParams, idx: np.ndarray) -> ExpertParams:
-    return ExpertParams(**{k: getattr(p, k)[idx] for k in _PARAM_FIELDS})
+    """``p`` restricted to agents ``idx``; the last result is reused while the params object
+    and the active set stay the same (params are constant: never modified in place)."""
+    key = idx.tobytes()
+    if _SELECTED[0] is p and _SELECTED[1] == key:
+        return _SELECTED[2]
+    out = ExpertParams(**{k: getattr(p, k)[idx] for k in _PARAM_FIELDS})
+    _SELECTED[:] = [p, key, out]
+    return out
 
 
 def _select_state(s: ExpertState, idx: np.ndarray) -> ExpertState:
-    vals = {k: getattr(s, k)[idx] for k in _STATE_FIELDS}
-    return ExpertState(**vals, t=s.t)
+    return ExpertState._from(s._packed()[:, idx], {k: getattr(s, k)[idx] for k in _OTHER_FIELDS},
+                             s.t)
 
 
 

@@ -32,6 +32,8 @@ LANE_WIDTH = 3.5
 URBAN_LIMIT = 13.9  # m/s (50 km/h)
 HIGHWAY_LIMIT = 27.8  # m/s (100 km/h)
 RAMP_LIMIT = 16.7  # m/s (60 km/h)
+SIDEWALK_NEAR = 1.8  # m beyond the road edge: the first sidewalk walking line
+SIDEWALK_FAR = 3.4  # m beyond the road edge: the second (opposite direction) line
 
 
 @dataclass
@@ -130,6 +132,8 @@ def straight_road(n_lanes: int = 2, n_opposite: int = 0, length: float = 360.0,
     """A straight road along +x: ``n_lanes`` forward lanes (y < 0), ``n_opposite`` lanes the
     other way (y > 0), optional crosswalk at ``crosswalk_x`` and a 2.5 m parking shoulder on the
     right. ``walk_x`` adds a walk path across the road without a crosswalk (jaywalking).
+    Sidewalk walk paths ``side_{r|l}_fwd`` / ``side_{r|l}_back`` run along +x / -x beyond the
+    right / left edge (on two lines, ``SIDEWALK_NEAR`` and ``SIDEWALK_FAR`` from the edge).
     Handles: ``fwd{k}`` / ``opp{k}`` (segment ids in driving order)."""
     if not (1 <= n_lanes <= 4 and 0 <= n_opposite <= 4):
         raise ValueError("straight_road needs 1-4 forward lanes and 0-4 opposite lanes")
@@ -155,6 +159,15 @@ def straight_road(n_lanes: int = 2, n_opposite: int = 0, length: float = 360.0,
                                                    (crosswalk_x, y_left + 3.0), 2.0)
         layout.walk_paths["cross_down"] = layout.walk_paths["cross_up"][::-1].copy()
         layout.info["crosswalk_x"] = crosswalk_x
+    # sidewalks beyond both road edges: two walking lines each, one per direction
+    for side, y_edge, sgn in (("r", y_right, -1.0), ("l", y_left, 1.0)):
+        y_a, y_b = y_edge + sgn * SIDEWALK_NEAR, y_edge + sgn * SIDEWALK_FAR
+        fwd_line = paths.line((0.0, y_a if side == "r" else y_b),
+                              (length, y_a if side == "r" else y_b), 2.0)
+        back_line = paths.line((length, y_b if side == "r" else y_a),
+                               (0.0, y_b if side == "r" else y_a), 2.0)
+        layout.walk_paths[f"side_{side}_fwd"] = fwd_line
+        layout.walk_paths[f"side_{side}_back"] = back_line
     if walk_x is not None:
         layout.walk_paths["jaywalk_up"] = paths.line((walk_x, y_right - 3.0),
                                                      (walk_x, y_left + 3.0), 2.0)
@@ -249,7 +262,9 @@ def junction(arms: str = "ENWS", n_in: int = 1, n_out: int = 1, control: str = "
     (a stop sign on every approach), ``"minor_stop"`` (stop signs on the arms not in
     ``major``), or ``"none"``. Handles: ``in_{A}{k}``, ``out_{A}{k}`` (one lane each),
     ``turn_{A}{B}`` (the junction lanes from arm A to arm B). Walk paths ``cw_{A}`` (and
-    ``cw_{A}_rev``) cross arm A on its crosswalk.
+    ``cw_{A}_rev``) cross arm A on its crosswalk; ``side_{A}{l|r}_out`` / ``_in`` run along
+    the sidewalks on the left / right of arm A (seen from the junction), away from / towards
+    the junction, on two lines (``SIDEWALK_NEAR`` / ``SIDEWALK_FAR`` beyond the edge).
     """
     if control not in ("lights", "all_stop", "minor_stop", "none"):
         raise ValueError(f"unknown junction control {control!r}")
@@ -298,6 +313,15 @@ def junction(arms: str = "ENWS", n_in: int = 1, n_out: int = 1, control: str = "
             walk = paths.line(mid - n * (n_out * W + 3.0), mid + n * (n_in * W + 3.0), 2.0)
             layout.walk_paths[f"cw_{a}"] = walk
             layout.walk_paths[f"cw_{a}_rev"] = walk[::-1].copy()
+        # sidewalks along the arm on both sides, from beyond the crosswalk outwards
+        r0, r1 = rb + cw_w + 2.0, rb + arm_length - 2.0
+        for side, lat in (("l", n_in * W), ("r", -n_out * W)):
+            sg = 1.0 if lat > 0 else -1.0
+            near, far = lat + sg * SIDEWALK_NEAR, lat + sg * SIDEWALK_FAR
+            layout.walk_paths[f"side_{a}{side}_out"] = paths.line(u * r0 + n * near,
+                                                                  u * r1 + n * near, 2.0)
+            layout.walk_paths[f"side_{a}{side}_in"] = paths.line(u * r1 + n * far,
+                                                                 u * r0 + n * far, 2.0)
         b.stop_lines.append(StopLine(id=len(b.stop_lines),
                                      points=np.array([u * r_stop, u * r_stop + n * n_in * W]),
                                      lane_ids=list(ins[a])))

@@ -8,6 +8,7 @@ runs :func:`~maple.scene.expert.expert_step` for every step and returns the logg
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -33,7 +34,9 @@ SIZES = {  # (length, width) ranges per type
     AgentType.CYCLIST: ((1.7, 1.9), (0.6, 0.8)),
     AgentType.STATIC: ((0.3, 0.4), (0.3, 0.4)),  # a traffic cone; scenarios size others
 }
-MAX_AGENTS = 40
+MAX_AGENTS = 72
+CULL_DIST = 80.0  # m: agents farther than this from the ego and moving away leave the log
+CULL_EVERY = 10  # steps between culling checks
 
 
 @dataclass
@@ -174,7 +177,8 @@ class SceneBuilder:
     def spawner(self, lane_id: int, rate: float, speed: float, turn_weights=None,
                 start_step: int = 10) -> None:
         """Upstream arrivals on source lane ``lane_id`` at ``rate`` vehicles/s: each arrival is
-        an agent activated at its step (delayed while the entry is occupied)."""
+        an agent activated at its step at the start of its route (delayed while the entry is
+        occupied)."""
         routes = self.routes_from(lane_id)
         if not routes:
             return
@@ -189,6 +193,21 @@ class SceneBuilder:
             t += max(float(self.rng.exponential(1.0 / rate)), 1.5)
 
     # -- simulation -------------------------------------------------------------------------
+    def horizon_arrivals(self, routes: int | list[int], rate: float, speed: float,
+                         s_at: Callable[[float], float], start_step: int = 10) -> None:
+        """Arrivals at ``rate`` vehicles/s, each on one of ``routes`` (drawn), entering the log
+        where the sensor horizon is at their time: at arc length ``s_at(t)`` (t in s; below 0:
+        the route's start), so that traffic need not be simulated from far away."""
+        routes = [routes] if isinstance(routes, int) else list(routes)
+        t = start_step * 0.1 + float(self.rng.exponential(1.0 / rate))
+        while t < (self.num_steps - 30) * 0.1 and len(self.agents) < MAX_AGENTS:
+            s0 = max(float(s_at(t)), 0.0)
+            route = routes[int(self.rng.integers(len(routes)))] if len(routes) > 1 else routes[0]
+            self.add(route, s0, speed * float(self.rng.uniform(0.8, 1.0)),
+                     AgentType.TRUCK if self.rng.random() < 0.8 * self.truck_p else AgentType.CAR,
+                     Behavior(int(draw_behaviors(self.rng, 1)[0])), spawn_step=int(t / 0.1))
+            t += max(float(self.rng.exponential(1.0 / rate)), 1.5)
+
     def params(self) -> ExpertParams:
         ag = self.agents
         types = np.array([int(a.type) for a in ag])
@@ -220,9 +239,16 @@ class SceneBuilder:
         fields = ("s", "d", "d_rate", "odo", "v", "a")
         logs = {k: np.zeros((S, A)) for k in fields}
         pending = [i for i, a in enumerate(ag) if a.spawn_step > 0]
+        keep = np.zeros(A, bool)
+        keep[0] = True
+        for sc in self.scripts:
+            keep[sc.agent] = True
+        last_d = np.full(A, np.inf)
         for step in range(S):
             if pending:
                 pending = self._spawn(st, pending, step)
+            if step % CULL_EVERY == 0:
+                last_d = self._cull(st, keep, last_d)
             self._run_scripts(st, P, step)
             valid[step] = st.active
             routes[step] = st.route
@@ -238,27 +264,46 @@ class SceneBuilder:
         return states, valid.T.copy(), P, {"route": routes.T.copy(), "s": logs["s"].T.copy(),
                                            "lc_side": lc.T.copy()}
 
+    def _cull(self, st: ExpertState, keep: np.ndarray, last_d: np.ndarray) -> np.ndarray:
+        """Ends the log of agents beyond ``CULL_DIST`` from the ego that moved away from it
+        since the last check (the range of a sensor log); ``keep`` agents are never culled.
+        Returns the distances ``(A,)`` for the next check (inf for inactive agents)."""
+        on = np.flatnonzero(st.active & ~st.done)
+        d = np.full(len(st.s), np.inf)
+        if len(on) < 2:
+            return d
+        c, _, _ = route_frame(self.world, st.route[on], st.s[on])
+        d[on] = np.linalg.norm(c - c[on == 0] if (on == 0).any() else c - c[:1], axis=1)
+        gone = on[(d[on] > CULL_DIST) & (d[on] > last_d[on]) & ~keep[on]]
+        st.done[gone] = True
+        st.active[gone] = False
+        return d
+
     def _spawn(self, st: ExpertState, pending: list[int], step: int) -> list[int]:
-        left = []
-        for i in pending:
+        """Activates the pending agents due at ``step`` whose entry point is clear (no active
+        agent within ``10 + 1.5 v`` m, agents activated just before included); returns the
+        agents still pending."""
+        due = [i for i in pending if self.agents[i].spawn_step <= step]
+        if not due:
+            return pending
+        on = np.flatnonzero(st.active)
+        c = route_frame(self.world, st.route[on], st.s[on])[0] if len(on) else np.zeros((0, 2))
+        p0 = route_frame(self.world, np.array([self.agents[i].route for i in due]),
+                         np.array([self.agents[i].s for i in due]))[0]
+        left, new = [], []
+        for k, i in enumerate(due):
             a = self.agents[i]
-            if a.spawn_step > step:
-                left.append(i)
-                continue
-            r = a.route
-            on = np.flatnonzero(st.active)
-            ok = True
-            if len(on):
-                c, _, _ = route_frame(self.world, st.route[on], st.s[on])
-                p0, _, _ = route_frame(self.world, np.array([r]), np.array([0.0]))
-                dist = np.linalg.norm(c - p0, axis=1)
-                ok = not (dist < 10.0 + 1.5 * a.v).any()
+            near = 10.0 + 1.5 * a.v
+            ok = not (len(c) and (np.linalg.norm(c - p0[k], axis=1) < near).any())
+            ok = ok and not any(np.linalg.norm(q - p0[k]) < near for q in new)
             if ok:
                 st.active[i] = True
-                st.s[i] = 0.0
+                st.s[i] = a.s
+                new.append(p0[k])
             else:
                 left.append(i)
-        return left
+        waiting = [i for i in pending if self.agents[i].spawn_step > step]
+        return sorted(left + waiting)
 
     def _run_scripts(self, st: ExpertState, P: ExpertParams, step: int) -> None:
         if not self.scripts:

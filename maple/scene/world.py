@@ -94,6 +94,7 @@ class ExpertWorld:
         self.pts_flat = self.pts.reshape(-1, 2)
         self.tan_flat = self.tan.reshape(-1, 2)
         self.k_max = self.n_pts - 2  # (R,) last segment index
+        self.has_conflicts = bool(np.isfinite(self.conf_s).any())
 
     @property
     def num_routes(self) -> int:
@@ -269,9 +270,14 @@ def build_world(m: SceneMap, walk_paths: list[np.ndarray] | None = None,
                 tb = _tangent_at(cl[b], hit[1])
                 lane_conf[(a, b)] = (hit[0], hit[1], abs(ta[0] * tb[1] - ta[1] * tb[0]))
     walk_conf: dict[tuple[int, int], tuple[float, float, float]] = {}
+    lo_l = np.array([c.min(0) for c in cl]).reshape(-1, 2)
+    hi_l = np.array([c.max(0) for c in cl]).reshape(-1, 2)
     for w, wp in enumerate(walk_paths):
         wr = paths.resample(wp, 1.0)
+        lo_w, hi_w = wr.min(0), wr.max(0)
         for a in range(NL):
+            if (lo_w > hi_l[a] + 1e-6).any() or (hi_w < lo_l[a] - 1e-6).any():
+                continue  # bounding boxes apart: no crossing
             hit = paths.first_crossing(wr, cl[a])
             if hit is not None:
                 ta, tb = _tangent_at(wr, hit[0]), _tangent_at(cl[a], hit[1])

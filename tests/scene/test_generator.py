@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -20,6 +23,16 @@ from maple.scene.io import dumps, loads
 from maple.scene.types import Ability, AgentType, Behavior, Command, validate_scene
 
 TYPES = list_scenario_types()
+MAX_SCENE_AGENTS = 110
+
+
+def _bench():
+    """The generator benchmark module (its density measure is shared with these tests)."""
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_generate.py"
+    spec = importlib.util.spec_from_file_location("bench_generate", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
 def test_catalogue_covers_every_ability():
@@ -43,7 +56,7 @@ def test_every_type_generates_a_valid_scene(name):
     assert sc.meta.description and "{" not in sc.meta.description
     assert sc.duration >= MIN_DURATION_S
     assert sc.ego_index == 0 and sc.agents.ids[0] == "ego" and sc.agents.valid[0].all()
-    assert 4 <= sc.agents.num_agents <= 48
+    assert 4 <= sc.agents.num_agents <= MAX_SCENE_AGENTS
     assert sc.agents.valid.any(axis=1).all()
     assert len(sc.route) >= 2 and sc.route_lanes
     assert set(np.unique(sc.commands)) <= {int(c) for c in Command}
@@ -89,8 +102,45 @@ def test_longer_duration():
 
 def test_agents_per_scene_and_background():
     counts = [generate_scene(t, 5).agents.num_agents for t in TYPES]
-    assert 8 <= np.mean(counts) <= 40
-    assert max(counts) <= 48
+    assert 12 <= np.mean(counts) <= 70
+    assert max(counts) <= MAX_SCENE_AGENTS
+
+
+DENSITY_TYPES = {  # two scenario types per ability
+    Ability.MERGING: ("HighwayExit", "NonSignalizedJunctionLeftTurn"),
+    Ability.OVERTAKING: ("Accident", "ParkedObstacleTwoWays"),
+    Ability.EMERGENCY_BRAKE: ("PedestrianCrossing", "OppositeVehicleRunningRedLight"),
+    Ability.GIVE_WAY: ("YieldToEmergencyVehicle", "InvadingTurn"),
+    Ability.TRAFFIC_SIGNS: ("SignalizedJunctionLeftTurn", "T_Junction"),
+}
+
+
+def test_traffic_density_around_the_ego():
+    """Agents filled into the training windows' slots (reactive + background within 50 m):
+    dense enough on average, never empty-handed per ability, within the slot budget."""
+    bench = _bench()
+    by_ability = {}
+    allscenes = []
+    for ab, types in DENSITY_TYPES.items():
+        scenes = [generate_scene(t, seed) for t in types for seed in (21, 22)]
+        allscenes += scenes
+        by_ability[ab] = bench.window_density(scenes)["overall"]
+    overall = bench.window_density(allscenes)["overall"]
+    assert 7.0 <= overall["mean_agents"] <= 30.0, overall
+    assert overall["mean_reactive"] >= 5.0, overall
+    assert overall["max_agents"] <= 40
+    for ab, row in by_ability.items():
+        assert row["windows"] >= 8, (ab, row)
+        assert row["mean_agents"] >= 3.5, (ab, row)
+        assert row["first_window_mean"] >= 2.0, (ab, row)
+
+
+def test_density_levels_vary_between_scenes():
+    """A sampled density level makes some scenes sparse and some crowded."""
+    bench = _bench()
+    means = [bench.window_density([generate_scene("Accident", seed)])["overall"]["mean_agents"]
+             for seed in range(6)]
+    assert max(means) - min(means) >= 3.0, means
 
 
 def test_sat_matches_shapely():
@@ -146,17 +196,20 @@ def test_static_objects_in_construction_and_accident():
 @pytest.mark.slow
 def test_expert_logs_are_collision_free_and_obey_lights():
     """~12 scenes per type: collisions between any two valid agents and red-light / stop-sign
-    violations by expert-driven agents in the generator's own logs. The final logs (after the
+    violations by expert-driven agents in the generator's own logs (and the per-type table of
+    the traffic density around the ego in the training windows, printed). The final logs (after the
     generator's re-draws) must be clean; the raw expert rate (first draws) is reported and must
     stay at most the measured 0.5% of scenes."""
     per_type = 12
     kinds = ("collisions", "red_light_runs", "stop_sign_violations")
     raw, final = dict.fromkeys(kinds, 0), dict.fromkeys(kinds, 0)
     raw_bad, bad = [], []
+    scenes = []
     shapely = pytest.importorskip("shapely.geometry")
     for t in TYPES:
         for seed in range(per_type):
             sc, rep = generate_scene_report(t, 1000 + seed)
+            scenes.append(sc)
             for k in kinds:
                 raw[k] += rep["raw"][k]
                 final[k] += rep["final"][k]
@@ -174,6 +227,10 @@ def test_expert_logs_are_collision_free_and_obey_lights():
     n = per_type * len(TYPES)
     print(f"\n{n} scenes: raw expert {raw} ({len(raw_bad)} unsafe scenes: {raw_bad}); "
           f"final {final}")
+    bench = _bench()
+    dens = bench.window_density(scenes)
+    print(bench.density_table(dens))
+    assert dens["overall"]["mean_agents"] >= 8.0, dens["overall"]
     assert len(raw_bad) <= 0.005 * n, raw_bad
     assert final["collisions"] == 0 and final["red_light_runs"] == 0, bad
     assert final["stop_sign_violations"] <= 0.01 * n, bad
