@@ -24,6 +24,12 @@ scenes_app = typer.Typer(help="Generate, import, inspect and render scenes.",
 app.add_typer(scenes_app, name="scenes")
 
 
+def _register() -> None:
+    from maple.cli_train import train_command
+
+    app.command("train")(train_command)
+
+
 def _err(msg: str) -> None:
     typer.echo(f"error: {msg}", err=True)
 
@@ -247,6 +253,9 @@ def _roles(scene):
 
     codes = _role_codes(scene, _default_step(scene))
     return np.array([ROLE_NAMES[int(c)] for c in codes], dtype=object)
+
+
+_register()
 
 
 def main() -> None:

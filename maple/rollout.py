@@ -1,0 +1,499 @@
+"""Latent multi-agent rollout (paper, Multi-Agent Rollout; DESIGN.md, Latent rollout).
+
+:func:`rollout` is a free function over explicit inputs: ``rollout(model, batch, ...)`` encodes
+the context once (KV cache), then for frames ``d = 0..T``:
+
+1. ``z_d = transition(x_d)``: the backbone turns the agent input tokens into the frame's latent
+   tokens (``x_0`` are the track queries from the perceived states);
+2. decode ``z_d``: the state head (DYN / MS / TS), the ego planner P^e (its command's mode, or
+   a mode drawn from the ego mode scorer), each reactive agent's planner P^{pi(a_j)}, and the
+   motion head for every agent (used for background agents);
+3. advance: each agent's state at frame ``d + 1`` is read off its decoded trajectory at the
+   rollout stride (ego and reactive: their planner's plan; background: the motion head's mode,
+   or their logged future with ``background="log"``), and fed back:
+   ``x_{d+1} = feed(z_d, embed(state_{d+1}))``.
+
+Frame 0 is the single-step path (inference: one forward pass, rollout off); ``horizon=0`` gives
+only that. Batched over scenes x agents x GRPO groups: with ``group_size=G`` every sample is
+repeated G times after encoding (the prefix is encoded once per scene).
+
+Everything is in the **ego frame at t** of each sample (metres, radians, m/s), like the batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+from typing import Literal
+
+import torch
+from torch import Tensor
+
+from maple.data.dataset import Batch
+from maple.rewards import (
+    RewardConfig,
+    RewardInputs,
+    RewardTerms,
+    agent_collisions,
+    agent_ttc,
+    compute_rewards,
+)
+from maple.scene.types import DT
+
+Policy = Literal["teacher", "greedy", "sample"]
+Background = Literal["motion", "log"]
+EgoMode = Literal["command", "scorer"]
+
+
+@dataclass
+class RolloutTrace:
+    """Everything a rollout produced. Axis order: N = B * G rollouts (sample b's group
+    members are rows ``b * G .. b * G + G - 1``), A agent slots (0 ego, 1..N_R reactive, then
+    background), R = T + 1 frames (``d = 0`` is the current frame t; frame d is scene step
+    ``t + d * stride``), Nc = 1 + N_R controlled agents, W waypoints (one every
+    ``waypoint_dt`` seconds after the frame), K ego modes, Km motion modes, L latent size,
+    D token width. Frame: the ego frame at t of each sample (``origin``, ``yaw`` map it to the
+    world: ``world = origin + R(yaw) @ p``); metres, radians, m/s, m/s^2, seconds.
+
+    Meta: ``batch_size`` B, ``group_size`` G, ``horizon`` T, ``num_reactive``, ``policy``,
+    ``background``; ``scene_id`` (B,) and ``agent_ids`` (B, A) lists; ``planner_names`` (N_P + 1,)
+    names of the pool ids; ``dt`` (N,) seconds per rollout step; ``waypoint_dt`` (N,);
+    ``origin`` (N, 2) float64, ``yaw`` (N,) float64; ``types`` (N, A) AgentType; ``size``
+    (N, A, 2) [length, width]; ``agent_mask`` (N, A).
+
+    Per frame: ``tokens`` (N, R, A, D) latent tokens z_d; ``states`` (N, A, R, 5) decoded
+    ``[x, y, yaw, speed, accel]`` (frame 0: the perceived state) with ``valid`` (N, A, R);
+    ``dyn_pred`` (N, A, R, 6) the state head's DYN ``[x, y, cos, sin, speed, accel]``,
+    ``ms_logits`` (N, A, R, M + 1), ``ts_logits`` (N, A, R, NUM_TS).
+    Planning: ``planner`` (N, Nc) pool id driving each controlled slot (0 = P^e; -1 padding);
+    ``plans`` (N, Nc, R, W, 2) the trajectory each controlled agent's planner decoded at each
+    frame; ``ego_modes`` (N, R, K, W, 2) all ego modes; ``ego_mode`` (N, R) the mode used;
+    ``mode_logits`` (N, R, K) the ego mode scorer; ``selector_logits`` (N, N_R, N_P) or None;
+    VAE ``mu_p``, ``logsig_p`` (N, Nc, R, L) prior and ``mu_q``, ``logsig_q`` posterior
+    (None unless ``policy="teacher"``).
+    Background: ``motion`` (N, A, R, Km, W, 2) the motion head's modes for every slot,
+    ``motion_logits`` (N, A, R, Km), ``motion_mode`` (N, A, R) the mode followed.
+    RL: ``logp`` (N, R) log-probability of the actions sampled at each frame (planner latents
+    of every controlled agent, the ego mode when drawn; frame 0 also holds the planner
+    choices), 0 at frame T whose actions are not executed; ``step_mask`` (N, R) the frames
+    that count (0..T-1); its parts: ``logp_latent`` (N, R) the planner latents (prior
+    log-density of the drawn latents, summed over controlled agents), ``logp_mode`` (N, R) the
+    ego mode, ``logp_planner`` (N,) the planner choices (added to frame 0 of ``logp``);
+    ``latents`` (N, Nc, R, L) the planner latents decoded (the sampled actions).
+    Safety: ``collision`` (N, A, R) bool (box overlaps another valid box at that frame),
+    ``ttc`` (N, A, R) seconds (min over the others; inf if none within 3 s).
+    ``rewards``: the :class:`maple.rewards.RewardTerms` of the rollout (None when not
+    computed); ``aux``: perception-head outputs on the context (per sample, B rows).
+    """
+
+    batch_size: int
+    group_size: int
+    horizon: int
+    num_reactive: int
+    policy: str
+    background: str
+    scene_id: list[str]
+    agent_ids: list[list[str]]
+    planner_names: list[str]
+    dt: Tensor
+    waypoint_dt: Tensor
+    origin: Tensor
+    yaw: Tensor
+    types: Tensor
+    size: Tensor
+    agent_mask: Tensor
+    tokens: Tensor
+    states: Tensor
+    valid: Tensor
+    dyn_pred: Tensor
+    ms_logits: Tensor
+    ts_logits: Tensor
+    planner: Tensor
+    plans: Tensor
+    ego_modes: Tensor
+    ego_mode: Tensor
+    mode_logits: Tensor
+    selector_logits: Tensor | None
+    mu_p: Tensor
+    logsig_p: Tensor
+    mu_q: Tensor | None
+    logsig_q: Tensor | None
+    motion: Tensor
+    motion_logits: Tensor
+    motion_mode: Tensor
+    logp: Tensor
+    step_mask: Tensor
+    logp_latent: Tensor
+    logp_mode: Tensor
+    logp_planner: Tensor
+    latents: Tensor
+    collision: Tensor
+    ttc: Tensor
+    rewards: object | None = None
+    aux: dict = field(default_factory=dict)
+
+    @property
+    def num_rollouts(self) -> int:
+        return int(self.states.shape[0])
+
+    @property
+    def num_controlled(self) -> int:
+        return 1 + self.num_reactive
+
+    def detach(self) -> RolloutTrace:
+        """A copy without autograd history (tensors detached; rewards and aux too)."""
+        def det(v):
+            if torch.is_tensor(v):
+                return v.detach()
+            if isinstance(v, dict):
+                return {k: det(x) for k, x in v.items()}
+            return v
+        out = {f.name: det(getattr(self, f.name)) for f in fields(self)}
+        if self.rewards is not None and hasattr(self.rewards, "__dataclass_fields__"):
+            out["rewards"] = replace(self.rewards, **{
+                f.name: det(getattr(self.rewards, f.name)) for f in fields(self.rewards)})
+        return RolloutTrace(**out)
+
+    def validate(self) -> RolloutTrace:
+        """Checks the shape contract of the docstring; raises ``ValueError``."""
+        N, A, R = self.states.shape[:3]
+        Nc, T = self.num_controlled, self.horizon
+        W = self.plans.shape[3]
+        expect = {
+            "states": (N, A, R, 5), "valid": (N, A, R), "dyn_pred": (N, A, R, 6),
+            "planner": (N, Nc), "plans": (N, Nc, R, W, 2), "ego_mode": (N, R),
+            "logp": (N, R), "step_mask": (N, R), "collision": (N, A, R), "ttc": (N, A, R),
+            "types": (N, A), "size": (N, A, 2), "agent_mask": (N, A), "dt": (N,),
+            "origin": (N, 2), "motion_mode": (N, A, R), "tokens": (N, R, A,
+                                                                    self.tokens.shape[-1]),
+        }
+        for name, shape in expect.items():
+            got = tuple(getattr(self, name).shape)
+            if got != shape:
+                raise ValueError(f"invalid RolloutTrace: {name} shape {got}, expected {shape}")
+        if R != T + 1 or N != self.batch_size * self.group_size:
+            raise ValueError("invalid RolloutTrace: frames or rollout count")
+        if bool((self.valid & ~self.agent_mask[..., None]).any()):
+            raise ValueError("invalid RolloutTrace: valid state in a padding slot")
+        if not bool(torch.isfinite(self.states[self.valid]).all()):
+            raise ValueError("invalid RolloutTrace: non-finite decoded states")
+        return self
+
+
+# ------------------------------------------------------------------------------------------
+# frames
+
+
+def to_local(p: Tensor, pose: Tensor) -> Tensor:
+    """Points ``p`` (..., W, 2) into the frames of poses ``pose`` (..., 3) [x, y, yaw]."""
+    c, s = torch.cos(pose[..., 2:3]), torch.sin(pose[..., 2:3])
+    d = p - pose[..., None, :2]
+    return torch.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], -1)
+
+
+def from_local(p: Tensor, pose: Tensor) -> Tensor:
+    """Points ``p`` (..., W, 2) in the frames of ``pose`` (..., 3) back to the ego frame."""
+    c, s = torch.cos(pose[..., 2:3]), torch.sin(pose[..., 2:3])
+    return torch.stack([c * p[..., 0] - s * p[..., 1] + pose[..., None, 0],
+                        s * p[..., 0] + c * p[..., 1] + pose[..., None, 1]], -1)
+
+
+def states_from_dyn(dyn: Tensor) -> Tensor:
+    """DYN ``[x, y, cos, sin, speed, accel]`` -> ``[x, y, yaw, speed, accel]``."""
+    yaw = torch.atan2(dyn[..., 3], dyn[..., 2])
+    return torch.stack([dyn[..., 0], dyn[..., 1], yaw, dyn[..., 4], dyn[..., 5]], -1)
+
+
+def advance(states: Tensor, traj: Tensor, u: Tensor, step_s: Tensor,
+            min_step: float = 0.2) -> Tensor:
+    """Next states (..., 5) from decoded trajectories ``traj`` (..., W, 2) (ego frame, starting
+    after ``states``), read ``u`` (N,) waypoint intervals ahead (rollout stride / waypoint
+    stride; linear interpolation, the last piece extended); heading from the displacement
+    (kept when it is shorter than ``min_step`` metres), speed = displacement / ``step_s``
+    (N,) seconds, acceleration from the speed change. ``...`` starts with N."""
+    W = traj.shape[-2]
+    pts = torch.cat([states[..., None, :2], traj], -2)  # (..., W + 1, 2)
+    shape = (-1,) + (1,) * (states.dim() - 2)
+    uu = u.view(shape).to(traj.dtype)
+    k = uu.floor().clamp(0, W - 1)
+    f = (uu - k)[..., None]
+    ki = k.long().expand(pts.shape[:-2])[..., None, None].expand(*pts.shape[:-2], 1, 2)
+    p0 = pts.gather(-2, ki).squeeze(-2)
+    p1 = pts.gather(-2, ki + 1).squeeze(-2)
+    pos = p0 + f * (p1 - p0)
+    disp = pos - states[..., :2]
+    dist = disp.norm(dim=-1) if disp.requires_grad is False else (disp.pow(2).sum(-1) + 1e-12
+                                                                  ).sqrt()
+    small = dist < min_step
+    dx = torch.where(small, torch.ones_like(dist), disp[..., 0])
+    dy = torch.where(small, torch.zeros_like(dist), disp[..., 1])
+    yaw = torch.where(small, states[..., 2], torch.atan2(dy, dx))
+    ss = step_s.view(shape).to(traj.dtype)
+    speed = dist / ss
+    accel = (speed - states[..., 3]) / ss
+    return torch.stack([pos[..., 0], pos[..., 1], yaw, speed, accel], -1)
+
+
+def _rep(t: Tensor | None, G: int) -> Tensor | None:
+    return None if t is None or G == 1 else t.repeat_interleave(G, dim=0)
+
+
+def planner_names(num_planners: int) -> list[str]:
+    return ["ego"] + [f"planner_{i}" for i in range(1, num_planners + 1)]
+
+
+# ------------------------------------------------------------------------------------------
+# the rollout
+
+
+def rollout(
+    model,
+    batch: Batch,
+    *,
+    horizon: int | None = None,
+    group_size: int = 1,
+    policy: Policy = "greedy",
+    background: Background = "motion",
+    ego_mode: EgoMode = "command",
+    planner_override: Tensor | None = None,
+    select_planners: bool = False,
+    rewards: bool = True,
+    reward_config=None,
+    generator: torch.Generator | None = None,
+    replay: RolloutTrace | None = None,
+    sample_posterior: bool = True,
+) -> RolloutTrace:
+    """Rolls ``batch`` forward ``horizon`` steps (default: the batch's T) in latent space.
+
+    ``policy``: ``"teacher"`` (SFT: planners decode their posterior latent given the logged
+    future; differentiable), ``"greedy"`` (prior means; deterministic) or ``"sample"`` (RL:
+    latents drawn from the priors, with log-probabilities). ``background``: background agents
+    follow the motion head's most likely mode (``"motion"``) or their log (``"log"``).
+    ``ego_mode``: the ego follows its navigation command's mode (``"command"``) or the ego mode
+    scorer (``"scorer"``: argmax when greedy, drawn when sampling). ``planner_override`` (B, N_R)
+    or (B * G, N_R) pool ids 1..N_P for the reactive slots (-1: keep the default);
+    ``select_planners``: draw each reactive agent's planner from the RL selector head (sampling)
+    or take its argmax (otherwise). ``rewards``: compute the reward terms
+    (:mod:`maple.rewards`) with ``reward_config``. ``replay``: a previous trace of the same
+    batch and group size whose actions (latents, ego modes, planner choices, motion modes) are
+    taken again instead of drawn, so that their log-probabilities are re-evaluated under the
+    current parameters (GRPO inner iterations, the KL to a reference policy).
+    ``sample_posterior``: with ``policy="teacher"`` in training mode, draw the posterior
+    latents (the VAE's reparameterised sample) rather than take their means.
+    """
+    T = batch.rollout_steps.shape[1] - 1 if horizon is None else int(horizon)
+    if T < 0 or T > batch.rollout_steps.shape[1] - 1:
+        raise ValueError(f"horizon {T} outside 0..{batch.rollout_steps.shape[1] - 1}")
+    G = int(group_size)
+    cfg = model.cfg
+    NR, NP = batch.num_reactive, model.num_planners
+    Nc = 1 + NR
+    ctx = model.encode(batch)
+    aux = model.aux_heads(ctx)
+    cache = model.repeat_cache(ctx.cache, G)
+    rep = lambda t: _rep(t, G) if G > 1 else t  # noqa: E731
+    mask = rep(ctx.agent_mask)  # (N, A)
+    static = rep(ctx.static)
+    x = rep(ctx.queries)
+    map_tokens, map_mask = rep(ctx.map_tokens), rep(ctx.map_mask)
+    N, A = mask.shape
+    dev = mask.device
+    future = rep(batch.future)[..., :2]  # (N, A, R, W, 2)
+    future_valid = rep(batch.future_valid)
+    commands = rep(batch.commands)
+    stride = rep(batch.stride).to(torch.float32)
+    wstride = rep(batch.waypoint_stride).to(torch.float32)
+    step_s = stride * DT
+    u = stride / wstride
+    states = states_from_dyn(rep(batch.perceived)) * mask[..., None]  # (N, A, 5) frame 0
+    log_states, log_valid = rep(batch.rollout), rep(batch.rollout_valid)
+
+    # planner assignment of the reactive slots (pool ids 1..N_P)
+    planner = torch.zeros(N, Nc, dtype=torch.int64, device=dev)
+    planner[:, 1:] = torch.where(mask[:, 1:Nc], rep(model_default_planner(batch, NP)), -1)
+    selector_logits = None
+    logp_planner = torch.zeros(N, device=dev)
+    pending_select = select_planners
+    if planner_override is not None:
+        po = planner_override.to(dev)
+        po = po if po.shape[0] == N else _rep(po, G)
+        if bool(((po > NP) | (po == 0) | (po < -1)).any()):
+            raise ValueError(f"planner_override: pool ids must be 1..{NP} or -1")
+        planner[:, 1:] = torch.where((po > 0) & mask[:, 1:Nc], po, planner[:, 1:])
+
+    rec: dict[str, list] = {k: [] for k in (
+        "tokens", "states", "valid", "dyn", "ms", "ts", "plans", "ego_modes", "ego_mode",
+        "mode_logits", "mu_p", "ls_p", "mu_q", "ls_q", "motion", "motion_logits",
+        "motion_mode", "logp", "logp_mode", "latents")}
+    valid = mask.clone()
+    latent = {"teacher": "posterior", "greedy": "prior_mean", "sample": "prior_sample"}[policy]
+    ar = torch.arange(N, device=dev)
+    for d in range(T + 1):
+        z = model.transition(x, mask, cache)  # (N, A, D)
+        if pending_select:
+            selector_logits = model.selector(z[:, 1:Nc])  # (N, NR, NP)
+            dist = torch.distributions.Categorical(logits=selector_logits)
+            if replay is not None:
+                choice = (replay.planner[:, 1:] - 1).clamp(min=0)
+            elif policy == "sample":
+                choice = dist.sample()
+            else:
+                choice = selector_logits.argmax(-1)
+            lp = dist.log_prob(choice) * mask[:, 1:Nc]
+            logp_planner = lp.sum(-1)
+            planner[:, 1:] = torch.where(mask[:, 1:Nc], choice + 1, -1)
+            pending_select = False
+        pose = states[..., :3]
+        # state head
+        dyn, ms, ts = model.state_head(z, map_tokens, map_mask)
+        # ego planner
+        tgt = to_local(future[:, :, d], pose) if policy == "teacher" else None
+        tv = future_valid[:, :, d]
+        given = None if replay is None else replay.latents[:, :, d]
+        eo = model.ego_planner(z[:, 0], torch.zeros(N, dtype=torch.int64, device=dev),
+                               None if tgt is None else tgt[:, 0], tv[:, 0], latent,
+                               generator, cfg.pos_scale,
+                               z_given=None if given is None else given[:, 0],
+                               sample=sample_posterior)
+        ego_all = from_local(eo.traj, pose[:, 0, None])  # (N, K, W, 2)
+        mlog = model.mode_scorer(z[:, 0])  # (N, K)
+        logp = eo.logp_z if policy == "sample" else torch.zeros(N, device=dev)
+        logp_mode = torch.zeros(N, device=dev)
+        if ego_mode == "scorer":
+            mdist = torch.distributions.Categorical(logits=mlog)
+            if replay is not None:
+                mode = replay.ego_mode[:, d]
+            else:
+                mode = mdist.sample() if policy == "sample" else mlog.argmax(-1)
+            if policy == "sample":
+                logp_mode = mdist.log_prob(mode)
+        else:
+            mode = (commands[:, d] - 1).clamp(0, cfg.ego_modes - 1)
+        ego_plan = ego_all[ar, mode]  # (N, W, 2)
+        # reactive planners
+        if NR > 0:
+            hz = z[:, 1:Nc].reshape(N * NR, -1)
+            pid = (planner[:, 1:].clamp(min=1) - 1).reshape(-1)
+            ro = model.planners(hz, pid, None if tgt is None else tgt[:, 1:Nc].flatten(0, 1),
+                                tv[:, 1:Nc].flatten(0, 1), latent, generator, cfg.pos_scale,
+                                z_given=None if given is None else given[:, 1:].flatten(0, 1),
+                                sample=sample_posterior)
+            r_plan = from_local(ro.traj[:, 0].view(N, NR, *ro.traj.shape[2:]), pose[:, 1:Nc])
+            if policy == "sample":
+                logp = logp + (ro.logp_z.view(N, NR) * mask[:, 1:Nc]).sum(-1)
+            r_vae = [t.view(N, NR, -1) if t is not None else None
+                     for t in (ro.mu_p, ro.logsig_p, ro.mu_q, ro.logsig_q, ro.z)]
+        else:
+            r_plan = ego_plan.new_zeros(N, 0, *ego_plan.shape[1:])
+            e0 = eo.mu_p.new_zeros(N, 0, eo.mu_p.shape[-1])
+            r_vae = [e0, e0] + ([e0, e0] if tgt is not None else [None, None]) + [e0]
+        plans = torch.cat([ego_plan[:, None], r_plan], 1)  # (N, Nc, W, 2)
+        # motion head (every slot; followed by background agents)
+        mot_local, mot_logits = model.motion_head(z)  # (N, A, Km, W, 2), (N, A, Km)
+        mot = from_local(mot_local.flatten(2, 3), pose).unflatten(2, mot_local.shape[2:4])
+        mot_mode = mot_logits.argmax(-1) if replay is None else replay.motion_mode[:, :, d]
+        # record
+        rec["tokens"].append(z)
+        rec["states"].append(states)
+        rec["valid"].append(valid)
+        rec["dyn"].append(dyn)
+        rec["ms"].append(ms)
+        rec["ts"].append(ts)
+        rec["plans"].append(plans)
+        rec["ego_modes"].append(ego_all)
+        rec["ego_mode"].append(mode)
+        rec["mode_logits"].append(mlog)
+        rec["mu_p"].append(torch.cat([eo.mu_p[:, None], r_vae[0]], 1))
+        rec["ls_p"].append(torch.cat([eo.logsig_p[:, None], r_vae[1]], 1))
+        if tgt is not None:
+            rec["mu_q"].append(torch.cat([eo.mu_q[:, None], r_vae[2]], 1))
+            rec["ls_q"].append(torch.cat([eo.logsig_q[:, None], r_vae[3]], 1))
+        rec["latents"].append(torch.cat([eo.z[:, None], r_vae[4]], 1))
+        rec["motion"].append(mot)
+        rec["motion_logits"].append(mot_logits)
+        rec["motion_mode"].append(mot_mode)
+        rec["logp"].append(logp if d < T else torch.zeros_like(logp))
+        rec["logp_mode"].append(logp_mode if d < T else torch.zeros_like(logp_mode))
+        if d == T:
+            break
+        # advance to frame d + 1 and feed the decoded states back
+        bg_traj = mot.gather(2, mot_mode[:, :, None, None, None].expand(
+            -1, -1, 1, *mot.shape[3:])).squeeze(2)  # (N, A, W, 2)
+        traj = torch.cat([plans, bg_traj[:, Nc:]], 1)
+        nxt = advance(states, traj, u, step_s, cfg.min_heading_step)
+        if background == "log":
+            lv = log_valid[:, Nc:, d + 1]
+            nxt = torch.cat([nxt[:, :Nc], torch.where(lv[..., None], log_states[:, Nc:, d + 1],
+                                                      nxt[:, Nc:])], 1)
+            valid = torch.cat([mask[:, :Nc], lv & mask[:, Nc:]], 1)
+        states = nxt * valid[..., None]
+        x = model.agents.feed(z, _dyn(states), static)
+
+    st = lambda k, dim=1: torch.stack(rec[k], dim)  # noqa: E731
+    states_all = st("states", 2)
+    valid_all = st("valid", 2)
+    size = rep(batch.size)
+    with torch.no_grad():
+        rc = reward_config or RewardConfig()
+        coll = agent_collisions(states_all, valid_all, size, tol=rc.collision_tol)
+        ttc = agent_ttc(states_all, valid_all, size, horizon=rc.ttc_horizon, step=rc.ttc_step,
+                        tol=rc.collision_tol)
+    step_mask = torch.zeros(N, T + 1, dtype=torch.bool, device=dev)
+    step_mask[:, :T] = True
+    logp_latent = st("logp")
+    logp_mode = st("logp_mode")
+    logp_all = logp_latent + logp_mode + torch.nn.functional.pad(logp_planner[:, None], (0, T))
+    trace = RolloutTrace(
+        batch_size=batch.batch_size, group_size=G, horizon=T, num_reactive=NR, policy=policy,
+        background=background, scene_id=list(batch.scene_id),
+        agent_ids=[list(a) for a in batch.agent_ids], planner_names=planner_names(NP),
+        dt=step_s, waypoint_dt=wstride * DT, origin=rep(batch.origin), yaw=rep(batch.yaw),
+        types=rep(batch.types), size=size, agent_mask=mask, tokens=st("tokens"),
+        states=states_all, valid=valid_all, dyn_pred=st("dyn", 2), ms_logits=st("ms", 2),
+        ts_logits=st("ts", 2), planner=planner, plans=st("plans", 2),
+        ego_modes=st("ego_modes"), ego_mode=st("ego_mode"), mode_logits=st("mode_logits"),
+        selector_logits=selector_logits, mu_p=st("mu_p", 2), logsig_p=st("ls_p", 2),
+        mu_q=st("mu_q", 2) if rec["mu_q"] else None,
+        logsig_q=st("ls_q", 2) if rec["ls_q"] else None,
+        motion=st("motion", 2), motion_logits=st("motion_logits", 2),
+        motion_mode=st("motion_mode", 2), logp=logp_all, step_mask=step_mask,
+        logp_latent=logp_latent, logp_mode=logp_mode, logp_planner=logp_planner,
+        latents=st("latents", 2), collision=coll, ttc=ttc, aux=aux)
+    if rewards and T > 0:
+        trace.rewards = trace_rewards(trace, batch, reward_config)
+    return trace
+
+
+def trace_rewards(trace: RolloutTrace, batch: Batch, cfg: RewardConfig | None = None
+                  ) -> RewardTerms:
+    """The reward terms (:func:`maple.rewards.compute_rewards`) of a trace's decoded states,
+    with the batch's reference routes and map (repeated over the GRPO group); no gradients."""
+    G = trace.group_size
+    rep = lambda t: _rep(t, G) if G > 1 else t  # noqa: E731
+    with torch.no_grad():
+        inp = RewardInputs(
+            states=trace.states.detach(), valid=trace.valid, size=trace.size,
+            num_controlled=trace.num_controlled, planner=trace.planner,
+            ref_route=rep(batch.ref_route), ref_route_mask=rep(batch.ref_route_mask),
+            map_points=rep(batch.map_points), map_left=rep(batch.map_left),
+            map_right=rep(batch.map_right), map_has_bounds=rep(batch.map_has_bounds),
+            map_mask=rep(batch.map_mask), map_lane_id=rep(batch.map_lane_id),
+            map_light=rep(batch.map_light)[:, :, : trace.horizon + 1], dt=trace.dt)
+        return compute_rewards(inp, cfg or RewardConfig())
+
+
+def model_default_planner(batch: Batch, num_planners: int) -> Tensor:
+    """Pool ids (B, N_R) of the reactive slots: the scene's planner override where set (an
+    agent's ``planner`` p >= 0 is behaviour planner p, pool id ``1 + p mod N_P``), else the
+    behaviour category's planner (:func:`maple.model.default_planner`)."""
+    from maple.model.maple import default_planner
+
+    sl = batch.reactive_slots
+    beh = default_planner(batch.behavior[:, sl], num_planners)
+    own = batch.planner[:, sl]
+    return torch.where(own >= 0, 1 + own.clamp(min=0) % num_planners, beh)
+
+
+def _dyn(states: Tensor) -> Tensor:
+    from maple.model.encoder import dyn_from_states
+
+    return dyn_from_states(states)

@@ -1,0 +1,137 @@
+"""Training data: scene sets from the built-in generator or a folder, and the deterministic
+batch stream every stage reads.
+
+The stream is an endless sequence of epochs; epoch ``e`` visits the dataset in the order of a
+permutation seeded by ``(seed, e)``. Global batch ``k`` is positions ``k * B .. (k + 1) * B - 1``
+of that sequence, so ``batches(start_step)`` restarts the very same stream from any step (exact
+resume). Under ``torchrun`` rank ``r`` of ``W`` takes the contiguous ``r``-th share of every
+global batch (the per-rank batch is ``B / W``), so W ranks together see exactly the samples one
+process would see.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from maple.data.config import SampleConfig
+from maple.data.dataset import Batch, SceneWindowDataset, collate
+from maple.errors import MapleInputError
+from maple.scene.generator import generate_scenes, list_scenario_types
+from maple.train.distributed import DistInfo
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Where training and held-out scenes come from and how they are batched."""
+
+    source: str = "generator"
+    """'generator' (the built-in scenario generator) or a folder of scene files."""
+    types: tuple[str, ...] = ()
+    """Generator: scenario types to draw from (empty: all of them)."""
+    scenes: int = 64
+    """Generator: number of training scenes."""
+    seed: int = 0
+    """Generator: base seed of the training scenes; also seeds the batch order."""
+    eval_source: str = "generator"
+    """'generator' or a folder of held-out scene files."""
+    eval_scenes: int = 16
+    """Generator: number of held-out scenes."""
+    eval_seed: int = 1_000_000
+    """Generator: base seed of the held-out scenes (far from the training seeds)."""
+    window_step: int = 2
+    """Keep every n-th window start of each scene."""
+    random_rate: bool = False
+    """Draw each sample's rollout rate among sample.rates_hz."""
+    batch_size: int = 8
+    """Global batch size (split across ranks under torchrun)."""
+    eval_batch_size: int = 16
+    """Batch size of held-out evaluation."""
+    workers: int = 1
+    """Processes that generate scenes (0: one per CPU core)."""
+    duration_s: float = 15.0
+    """Generator: scene length in seconds."""
+
+    def __post_init__(self) -> None:
+        if self.scenes < 1 or self.eval_scenes < 0 or self.batch_size < 1:
+            raise ValueError("scenes and batch_size must be >= 1, eval_scenes >= 0")
+        unknown = set(self.types) - set(list_scenario_types())
+        if unknown:
+            raise ValueError(f"types: unknown scenario types {sorted(unknown)} "
+                             f"(see `maple scenes types`)")
+
+
+def load_scenes(source: str, n: int, seed: int, cfg: DataConfig) -> list:
+    """Scenes of a source: generated (``n`` from ``seed``) or read from a folder."""
+    if source == "generator":
+        import os
+
+        workers = cfg.workers if cfg.workers > 0 else (os.cpu_count() or 1)
+        return list(generate_scenes(list(cfg.types) or None, n, seed, workers=workers,
+                                    duration_s=cfg.duration_s))
+    path = Path(source)
+    if not path.exists():
+        raise MapleInputError("no such scene folder", source=path, field="data.source")
+    return list(SceneWindowDataset(path, SampleConfig()).scenes)
+
+
+def build_datasets(cfg: DataConfig, sample: SampleConfig
+                   ) -> tuple[SceneWindowDataset, SceneWindowDataset | None]:
+    """The training and held-out window datasets."""
+    train = SceneWindowDataset(load_scenes(cfg.source, cfg.scenes, cfg.seed, cfg), sample,
+                               window_step=cfg.window_step, random_rate=cfg.random_rate,
+                               seed=cfg.seed)
+    held = None
+    if cfg.eval_scenes > 0 or cfg.eval_source != "generator":
+        held = SceneWindowDataset(load_scenes(cfg.eval_source, cfg.eval_scenes, cfg.eval_seed,
+                                              cfg), sample, window_step=cfg.window_step)
+    return train, held
+
+
+def global_batch_indices(n: int, batch_size: int, step: int, seed: int
+                         ) -> list[tuple[int, int]]:
+    """``(epoch, index)`` of the samples of global batch ``step`` (module docstring)."""
+    out = []
+    perms: dict[int, np.ndarray] = {}
+    for p in range(step * batch_size, (step + 1) * batch_size):
+        e, o = divmod(p, n)
+        if e not in perms:
+            perms[e] = np.random.default_rng([seed, e]).permutation(n)
+        out.append((e, int(perms[e][o])))
+    return out
+
+
+def batch_stream(ds: SceneWindowDataset, batch_size: int, seed: int,
+                 dist: DistInfo | None = None, repeat: int = 1):
+    """A ``batches(start_step)`` factory for :func:`maple.train.loop.run_loop`; each global
+    batch is yielded ``repeat`` times in a row (GRPO inner iterations)."""
+    dist = dist or DistInfo()
+    W, r = dist.world_size, dist.rank
+    if batch_size % W:
+        raise MapleInputError(f"batch size {batch_size} is not divisible by the {W} ranks",
+                              field="data.batch_size")
+    local = batch_size // W
+
+    def batches(start_step: int) -> Iterator[Batch]:
+        step = start_step
+        while True:
+            picks = global_batch_indices(len(ds), batch_size, step // repeat, seed)
+            samples = []
+            for e, i in picks[r * local:(r + 1) * local]:
+                ds.set_epoch(e)
+                samples.append(ds[i])
+            yield collate(samples)
+            step += 1
+
+    return batches
+
+
+def eval_batches(ds: SceneWindowDataset, batch_size: int, limit: int | None = None
+                 ) -> Iterator[Batch]:
+    """Held-out batches in dataset order (at most ``limit`` samples)."""
+    n = len(ds) if limit is None else min(limit, len(ds))
+    for s in range(0, n, batch_size):
+        yield collate([ds[i] for i in range(s, min(n, s + batch_size))])

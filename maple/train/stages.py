@@ -1,0 +1,328 @@
+"""The three training stages as loss functions of a batch: pretraining, rollout SFT, GRPO.
+
+Each ``*_step`` runs the model on a batch and returns ``(loss, terms, trace)``: the scalar to
+minimise, a dict of named terms (tensors; the trainer logs them under ``loss/<stage>/...``) and
+the rollout trace (for observers). The losses themselves live in :mod:`maple.losses`, the
+rewards in :mod:`maple.rewards`; this module only wires trace fields to them.
+
+- **pretrain** (paper, Pretraining; Eq. pretrain_loss): a short teacher-forced rollout
+  (``pretrain_horizon`` steps, default 1: the current frame and the next one) with detection
+  (current raster frame), vectorised map, traffic state (light of every map token), motion
+  (every agent's 6-mode prediction at frame 0) and future-state (DYN / MS / TS at every frame).
+- **sft** (Eq. sft_loss): a teacher-forced rollout over the horizon; at every frame
+  ``d = 0..T`` the planning loss (Eq. plan_loss) of the ego and of each reactive agent (a sum
+  over agents per sample, as in the paper) and the motion loss of the background agents;
+  frame 0 is the single-step inference path, frames 1..T the rollout steps of Eq. sft_loss.
+  Optionally the state loss at every frame (``sft_state_weight``) keeps the rolled-out tokens
+  decodable.
+- **rl** (Eq. grpo_loss): G sampled rollouts per scene, rewards (Eq. total_return), group
+  advantages, and the policy gradient of the log-probabilities of the sampled actions
+  (planner latents, ego modes from the mode scorer, planner choices from the selector: the
+  ``actions`` option), optionally clipped over inner iterations and with a KL to the frozen
+  SFT policy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from torch import Tensor
+
+from maple.data.dataset import Batch
+from maple.data.tokens import IGNORE_INDEX
+from maple.losses import (
+    LossConfig,
+    detection_loss,
+    group_advantages,
+    grpo_loss,
+    map_loss,
+    motion_loss,
+    planning_loss,
+    pretrain_objective,
+    state_loss,
+    traffic_state_loss,
+)
+from maple.rollout import RolloutTrace, rollout
+
+
+@dataclass(frozen=True)
+class StageConfig:
+    """Options of the stage losses (weights of the loss terms are in :class:`LossConfig`)."""
+
+    pretrain_horizon: int = 1
+    """Rollout steps of the pretraining future-state prediction (1: predict the next frame)."""
+    sft_state_weight: float = 0.5
+    """Weight of the future-state loss at every SFT rollout frame (0: off)."""
+    sample_posterior: bool = True
+    """SFT / pretraining: decode a sampled posterior latent (the VAE's reparameterisation);
+    False decodes its mean (deterministic)."""
+    sft_background: Literal["motion", "log"] = "log"
+    """SFT: background agents follow the motion head or their logged future."""
+    rl_group_size: int = 4
+    """GRPO: rollouts per scene (Q)."""
+    rl_actions: tuple[str, ...] = ("latent", "mode", "planner")
+    """GRPO: sampled actions whose log-probability is trained: planner latents (`latent`),
+    the ego mode drawn from the mode scorer (`mode`), planner choices from the selector
+    (`planner`)."""
+    rl_background: Literal["motion", "log"] = "motion"
+    """GRPO: background agents follow the motion head or their log."""
+    rl_inner_iters: int = 1
+    """GRPO: optimisation passes over each group of rollouts (with clipping when > 1)."""
+    rl_plan_anchor: float = 0.1
+    """GRPO: weight of the SFT planning loss kept during RL (0: pure policy gradient)."""
+
+    def __post_init__(self) -> None:
+        bad = set(self.rl_actions) - {"latent", "mode", "planner"}
+        if bad:
+            raise ValueError(f"rl_actions: unknown {sorted(bad)} (valid: latent, mode, planner)")
+        if self.rl_group_size < 2:
+            raise ValueError("rl_group_size must be at least 2 (a group baseline needs two)")
+        if self.pretrain_horizon < 0 or self.rl_inner_iters < 1:
+            raise ValueError("pretrain_horizon must be >= 0 and rl_inner_iters >= 1")
+
+
+def _scaled(model, dyn: Tensor) -> Tensor:
+    return model.agents.scale_dyn(dyn)
+
+
+_DIAGNOSTICS = ("count", "matched", "min_ade", "reversed")
+
+
+def _per_sample(terms: dict[str, Tensor], count: Tensor, batch_size: int,
+                frames: int = 1) -> dict[str, Tensor]:
+    """Turns means over ``count`` valid rows into sums over agents per sample (averaged over
+    samples and ``frames``), the normalisation of Eq. sft_loss; being a sum divided by a
+    constant, it also averages exactly across DDP ranks."""
+    f = count.float() / (batch_size * frames)
+    return {k: (v * f if k.rsplit("/", 1)[-1] not in _DIAGNOSTICS else v)
+            for k, v in terms.items()}
+
+
+def state_terms(model, trace: RolloutTrace, batch: Batch, cfg: LossConfig) -> dict[str, Tensor]:
+    """Eq. fse_loss at every frame of the trace (DYN in network units: positions / pos_scale,
+    speeds / speed_scale, accelerations / accel_scale); summed over agents, averaged over
+    frames and samples."""
+    R = trace.horizon + 1
+    valid = batch.rollout_valid[:, :, :R]
+    t = state_loss(_scaled(model, trace.dyn_pred), _scaled(model, batch.dyn[:, :, :R]),
+                   trace.ms_logits, batch.ms[:, :, :R], trace.ts_logits,
+                   batch.ts[:, :, :R], valid, cfg)
+    return _per_sample(t, valid.sum(), batch.batch_size, R)
+
+
+def motion_terms(
+    trace: RolloutTrace, batch: Batch, slots: slice, frames: range, cfg: LossConfig
+) -> dict[str, Tensor]:
+    """Motion loss (winner-take-all over modes) of agent ``slots`` at ``frames``, summed over
+    frames and over agents per sample; rows are (sample, agent) pairs with a valid target."""
+    out: dict[str, Tensor] = {}
+    B = batch.batch_size
+    for d in frames:
+        traj = trace.motion[:, slots, d].flatten(0, 1)  # (B*S, Km, W, 2)
+        logits = trace.motion_logits[:, slots, d].flatten(0, 1)
+        gt = batch.future[:, slots, d, :, :2].flatten(0, 1)
+        gv = batch.future_valid[:, slots, d].flatten(0, 1)
+        gv = gv & trace.valid[:, slots, d].flatten(0, 1)[:, None]
+        t = _per_sample(motion_loss(traj, logits, gt, gv, cfg), gv.any(-1).sum(), B)
+        for k, v in t.items():
+            w = 1.0 / len(frames) if k.rsplit("/", 1)[-1] in _DIAGNOSTICS else 1.0
+            out[k] = out.get(k, 0.0) + w * v
+    return out
+
+
+def pretrain_step(
+    model, batch: Batch, loss_cfg: LossConfig, cfg: StageConfig
+) -> tuple[Tensor, dict[str, Tensor], RolloutTrace]:
+    trace = rollout(
+        model,
+        batch,
+        horizon=cfg.pretrain_horizon,
+        policy="teacher",
+        background="log",
+        rewards=False,
+        sample_posterior=cfg.sample_posterior,
+    )
+    aux = trace.aux
+    terms: dict[str, Tensor] = {}
+    if batch.raster is not None:
+        terms.update(
+            detection_loss(
+                aux["det_logits"],
+                aux["det_boxes"],
+                batch.det_boxes[:, -1],
+                batch.det_types[:, -1],
+                batch.det_mask[:, -1],
+                loss_cfg,
+                box_scale=model.cfg.pos_scale,
+            )
+        )
+        terms.update(
+            map_loss(
+                aux["map_logits"],
+                aux["map_points"],
+                batch.map_points,
+                batch.map_mask & batch.map_in_raster,
+                loss_cfg,
+                point_scale=model.cfg.pos_scale,
+            )
+        )
+    light = torch.where(batch.map_mask, batch.map_light[:, :, 0], IGNORE_INDEX)
+    terms.update(traffic_state_loss(aux["light_logits"], light, loss_cfg))
+    terms.update(motion_terms(trace, batch, slice(0, None), range(1), loss_cfg))
+    terms.update(state_terms(model, trace, batch, loss_cfg))
+    loss = pretrain_objective(terms, loss_cfg)
+    terms["pretrain"] = loss
+    return loss, terms, trace
+
+
+def planning_terms(trace: RolloutTrace, batch: Batch, cfg: LossConfig) -> dict[str, Tensor]:
+    """Eq. plan_loss of the ego and the reactive agents at every frame of a teacher-forced
+    trace, summed over frames; the reactive term is a sum over agents per sample."""
+    B = batch.batch_size
+    Nc = trace.num_controlled
+    R = trace.horizon + 1
+    out: dict[str, Tensor] = {}
+    fut = batch.future[..., :2]  # (B, A, R, W, 2)
+    fv = batch.future_valid
+    for d in range(R):
+        others = fut[:, :, d]  # (B, A, W, 2)
+        ov = fv[:, :, d] & trace.valid[:, :, d, None]
+        for name, sl in (("ego", slice(0, 1)), ("react", slice(1, Nc))):
+            n = sl.stop - sl.start
+            if n == 0:
+                continue
+            rows = trace.agent_mask[:, sl].reshape(-1) & fv[:, sl, d].any(-1).reshape(-1)
+            if not bool(rows.any()):
+                continue
+            # every other agent, excluding the planned agent itself
+            idx = torch.arange(sl.start, sl.stop, device=fut.device)
+            excl = torch.ones(n, fut.shape[1], dtype=torch.bool, device=fut.device)
+            excl[torch.arange(n), idx] = False
+            o = others[:, None].expand(B, n, *others.shape[1:]).reshape(B * n, *others.shape[1:])
+            o_v = (ov[:, None] & excl[None, :, :, None]).reshape(B * n, *ov.shape[1:])
+            edges = batch.edge_points[:, None].expand(B, n, *batch.edge_points.shape[1:])
+            emask = batch.edge_mask[:, None].expand(B, n, -1)
+            t = planning_loss(
+                trace.plans[:, sl, d].flatten(0, 1),
+                fut[:, sl, d].flatten(0, 1),
+                fv[:, sl, d].flatten(0, 1),
+                trace.mu_q[:, sl, d].flatten(0, 1),
+                trace.logsig_q[:, sl, d].flatten(0, 1),
+                trace.mu_p[:, sl, d].flatten(0, 1),
+                trace.logsig_p[:, sl, d].flatten(0, 1),
+                rows,
+                others=o,
+                others_valid=o_v,
+                boundaries=edges.flatten(0, 1),
+                boundary_mask=emask.flatten(0, 1),
+                cfg=cfg,
+                start=trace.states[:, sl, d, :2].flatten(0, 1),
+            )
+            per_sample = rows.float().sum() / B  # agents per sample: sum over agents
+            for k, v in t.items():
+                key = k.replace("plan", f"plan_{name}", 1)
+                out[key] = out.get(key, 0.0) + v * per_sample
+    return out
+
+
+def sft_step(
+    model, batch: Batch, loss_cfg: LossConfig, cfg: StageConfig
+) -> tuple[Tensor, dict[str, Tensor], RolloutTrace]:
+    trace = rollout(model, batch, policy="teacher", background=cfg.sft_background,
+                    rewards=False, sample_posterior=cfg.sample_posterior)
+    terms = planning_terms(trace, batch, loss_cfg)
+    Nc = trace.num_controlled
+    R = trace.horizon + 1
+    bg = motion_terms(trace, batch, slice(Nc, None), range(R), loss_cfg)
+    terms.update({k.replace("mot", "bg_mot", 1): v for k, v in bg.items()})
+    loss = terms.get("plan_ego", 0.0) + terms.get("plan_react", 0.0)
+    loss = loss + loss_cfg.sft_bg_motion_weight * terms.get("bg_mot", 0.0)
+    if cfg.sft_state_weight > 0:
+        st = state_terms(model, trace, batch, loss_cfg)
+        terms.update(st)
+        loss = loss + cfg.sft_state_weight * st["state"]
+    terms["sft"] = loss
+    return loss, terms, trace
+
+
+def rl_logp(trace: RolloutTrace, actions: tuple[str, ...]) -> Tensor:
+    """Per-frame log-probability ``(N, R)`` of the chosen action kinds."""
+    lp = torch.zeros_like(trace.logp)
+    if "latent" in actions:
+        lp = lp + trace.logp_latent
+    if "mode" in actions:
+        lp = lp + trace.logp_mode
+    if "planner" in actions:
+        lp = lp + torch.nn.functional.pad(trace.logp_planner[:, None], (0, trace.horizon))
+    return lp
+
+
+def rl_rollout(
+    model,
+    batch: Batch,
+    cfg: StageConfig,
+    reward_cfg=None,
+    generator: torch.Generator | None = None,
+    replay: RolloutTrace | None = None,
+) -> RolloutTrace:
+    return rollout(
+        model,
+        batch,
+        policy="sample",
+        group_size=cfg.rl_group_size,
+        background=cfg.rl_background,
+        ego_mode="scorer" if "mode" in cfg.rl_actions else "command",
+        select_planners="planner" in cfg.rl_actions,
+        rewards=True,
+        reward_config=reward_cfg,
+        generator=generator,
+        replay=replay,
+    )
+
+
+def rl_step(
+    model,
+    batch: Batch,
+    loss_cfg: LossConfig,
+    cfg: StageConfig,
+    reward_cfg=None,
+    ref_model=None,
+    generator: torch.Generator | None = None,
+    replay: RolloutTrace | None = None,
+    old_logp: Tensor | None = None,
+) -> tuple[Tensor, dict[str, Tensor], RolloutTrace]:
+    """One GRPO loss. ``replay``/``old_logp``: re-evaluate a previous group's actions under the
+    current parameters (inner iterations with the clipped ratio)."""
+    trace = rl_rollout(model, batch, cfg, reward_cfg, generator, replay)
+    B, G = batch.batch_size, cfg.rl_group_size
+    R = trace.horizon + 1
+    rw = trace.rewards if replay is None else replay.rewards
+    returns = rw.total.detach().view(B, G)
+    adv = group_advantages(returns, scale_std=loss_cfg.scale_std, eps=loss_cfg.std_eps)
+    logp = rl_logp(trace, cfg.rl_actions).view(B, G, R)
+    mask = trace.step_mask.view(B, G, R)
+    ref = None
+    if ref_model is not None and loss_cfg.kl_beta > 0:
+        with torch.no_grad():
+            rtr = rl_rollout(ref_model, batch, cfg, reward_cfg, replay=trace.detach())
+        ref = rl_logp(rtr, cfg.rl_actions).view(B, G, R)
+    terms = dict(grpo_loss(logp, adv, mask, old_logp=old_logp, ref_logp=ref, cfg=loss_cfg))
+    loss = terms["rl"]
+    if cfg.rl_plan_anchor > 0:
+        anchor, aterms, _ = sft_anchor(model, batch, loss_cfg)
+        terms["rl/plan_anchor"] = anchor
+        loss = loss + cfg.rl_plan_anchor * anchor
+    for k, v in rw.as_metrics().items():
+        terms[k] = torch.as_tensor(v)
+    terms["rl_total"] = loss
+    return loss, terms, trace
+
+
+def sft_anchor(model, batch: Batch, loss_cfg: LossConfig):
+    """The ego and reactive planning loss at frame 0 (keeps RL close to the data)."""
+    trace = rollout(model, batch, horizon=0, policy="teacher", rewards=False,
+                    sample_posterior=False)
+    t = planning_terms(trace, batch, loss_cfg)
+    return t.get("plan_ego", 0.0) + t.get("plan_react", 0.0), t, trace

@@ -1,0 +1,249 @@
+"""``maple train``: the run configuration and the stage sequence pretrain -> sft -> rl.
+
+Layout of a run folder ``<out_dir>/<name>/``: one folder per stage (``pretrain/``, ``sft/``,
+``rl/``) with its checkpoints (``step_<n>.safetensors`` + ``.json``) and ``metrics.jsonl``;
+``model.safetensors`` + ``model.json``: the newest finished stage's weights with the full run
+config (what ``maple eval`` and ``maple-workbench`` load); ``eval.json``: the held-out
+evaluation after each stage. A stage starts from the previous stage's final weights when they
+exist (``rl`` also keeps a frozen copy of them as the reference policy for the KL term).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import torch
+
+from maple.configio import config_from_dict, config_to_dict, load_config
+from maple.data.config import SampleConfig
+from maple.errors import MapleInputError
+from maple.losses import LossConfig
+from maple.model import MapleModel, ModelConfig
+from maple.rewards import RewardConfig
+from maple.train.checkpoint import apply_model_state, load_checkpoint, save_checkpoint
+from maple.train.data import DataConfig, batch_stream, build_datasets, eval_batches
+from maple.train.distributed import DistInfo, init_distributed, shutdown
+from maple.train.evaluate import open_loop, rollout_eval
+from maple.train.hooks import ObserverList, wants_trace
+from maple.train.loop import LoopConfig, StepOutput, run_loop, seed_everything
+from maple.train.stages import StageConfig, pretrain_step, rl_step, sft_step
+
+logger = logging.getLogger(__name__)
+
+STAGES = ("pretrain", "sft", "rl")
+Stage = Literal["pretrain", "sft", "rl", "all"]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A whole training run (``configs/*.toml``; every field can be set with ``--set``)."""
+
+    name: str = "run"
+    """Run name: the run folder is <out_dir>/<name>."""
+    out_dir: str = "runs"
+    """Folder that holds the run folders."""
+    device: str = "auto"
+    """'auto' (CUDA when available), 'cpu' or 'cuda'."""
+    threads: int = 0
+    """torch CPU threads (0: torch's default)."""
+    trace_every: int = 10
+    """Hand a rollout trace to the observers every n-th step (0: never)."""
+    eval_limit: int = 256
+    """Held-out windows evaluated after each stage (0: no evaluation)."""
+    data: DataConfig = field(default_factory=DataConfig)
+    sample: SampleConfig = field(default_factory=SampleConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    stage: StageConfig = field(default_factory=StageConfig)
+    pretrain: LoopConfig = field(default_factory=lambda: LoopConfig(steps=200))
+    sft: LoopConfig = field(default_factory=lambda: LoopConfig(steps=400))
+    rl: LoopConfig = field(default_factory=lambda: LoopConfig(steps=100, lr=1e-4))
+
+    @property
+    def run_dir(self) -> Path:
+        return Path(self.out_dir) / self.name
+
+
+def load_train_config(path: str | Path | None, overrides: Sequence[str] = ()) -> TrainConfig:
+    """The run config of a TOML file (None: the defaults) with ``--set`` overrides."""
+    return load_config(TrainConfig, path, overrides)
+
+
+def build_model(cfg: TrainConfig) -> MapleModel:
+    return MapleModel(cfg.model, cfg.sample)
+
+
+def load_model(path: str | Path, device: str | torch.device = "cpu"
+               ) -> tuple[MapleModel, TrainConfig]:
+    """A model and its run config from a checkpoint (``model.json`` or any stage checkpoint);
+    the checkpoint carries its own config, so no other file is needed."""
+    ckpt = load_checkpoint(path)
+    raw = ckpt.meta.get("config")
+    if not isinstance(raw, dict) or "model" not in raw:
+        raise MapleInputError("checkpoint has no run config (meta.config)", source=path)
+    cfg = config_from_dict(TrainConfig, raw, source=path)
+    model = build_model(cfg)
+    apply_model_state(model, ckpt.model_state, source=path)
+    return model.to(device).eval(), cfg
+
+
+def _detached(fn):
+    """Wraps a stage step so that only the loss keeps its graph: under DDP with unused
+    parameters, every tensor returned by forward counts as an output to back-propagate."""
+    def run(model, *args, **kwargs):
+        loss, terms, trace = fn(model, *args, **kwargs)
+        return loss, {k: v.detach() if torch.is_tensor(v) else v for k, v in terms.items()}, \
+            trace.detach()
+    return run
+
+
+def _stage_fn(stage: str, cfg: TrainConfig, ref_model=None, rank: int = 0):
+    sc, lc, rc = cfg.stage, cfg.loss, cfg.reward
+    state: dict = {}
+    k = max(1, sc.rl_inner_iters)
+    gen = torch.Generator().manual_seed(cfg.data.seed * 1000 + 7 + rank)
+
+    def step_fn(model, batch, step: int) -> StepOutput:
+        # through model(...) so that a DDP wrapper sees the forward pass
+        if stage == "pretrain":
+            loss, terms, trace = model(_detached(pretrain_step), batch, lc, sc)
+        elif stage == "sft":
+            loss, terms, trace = model(_detached(sft_step), batch, lc, sc)
+        else:
+            replay = old = None
+            if k > 1 and step % k != 0 and "trace" in state:
+                replay, old = state["trace"], state["old_logp"]
+            loss, terms, trace = model(_detached(rl_step), batch, lc, sc, rc, ref_model=ref_model,
+                                       generator=gen, replay=replay, old_logp=old)
+            if k > 1 and replay is None:
+                from maple.train.stages import rl_logp
+
+                B, G, R = batch.batch_size, sc.rl_group_size, trace.horizon + 1
+                state["trace"] = trace
+                state["old_logp"] = rl_logp(trace, sc.rl_actions).view(B, G, R)
+        metrics = {f"loss/{stage}/{name}": float(v.detach() if torch.is_tensor(v) else v)
+                   for name, v in terms.items()
+                   if not name.startswith(("reward/", "rollout/", "descriptor/"))}
+        metrics.update({name: float(v.detach() if torch.is_tensor(v) else v)
+                        for name, v in terms.items()
+                        if name.startswith(("reward/", "rollout/", "descriptor/"))})
+        traces = []
+        if cfg.trace_every and wants_trace(step, cfg.trace_every):
+            traces.append((trace, {"batch_index": step,
+                                            "sample_indices": list(range(batch.batch_size))}))
+        return StepOutput(loss=loss, metrics=metrics, traces=traces,
+                          num_samples=batch.batch_size)
+
+    return step_fn
+
+
+def evaluate(model, cfg: TrainConfig, held) -> dict[str, float]:
+    """Open-loop ADE against constant velocity, and greedy / sampled rollout rewards."""
+    if held is None or cfg.eval_limit <= 0:
+        return {}
+    bs = cfg.data.eval_batch_size
+    out = open_loop(model, eval_batches(held, bs, cfg.eval_limit))
+    out.update(rollout_eval(model, eval_batches(held, bs, cfg.eval_limit),
+                            reward_config=cfg.reward))
+    sc = cfg.stage
+    samp = rollout_eval(model, eval_batches(held, bs, cfg.eval_limit), policy="sample",
+                        group_size=sc.rl_group_size,
+                        ego_mode="scorer" if "mode" in sc.rl_actions else "command",
+                        select_planners="planner" in sc.rl_actions, reward_config=cfg.reward)
+    out.update({k.replace("eval/", "eval_sample/"): v for k, v in samp.items()})
+    model.train()
+    return out
+
+
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True))
+    os.replace(tmp, path)
+
+
+def train(cfg: TrainConfig, stage: Stage = "all", *, resume: bool = False,
+          observers: ObserverList | None = None, dist: DistInfo | None = None,
+          init: str | Path | None = None) -> dict:
+    """Runs ``stage`` (or all three in order). ``init``: a checkpoint to start the first stage
+    from (default: the previous stage's weights in the run folder, if any). Returns a summary
+    with the final checkpoint and the held-out evaluation of every stage run."""
+    if stage not in (*STAGES, "all"):
+        raise MapleInputError(f"unknown stage {stage!r} (valid: pretrain, sft, rl, all)",
+                              field="--stage")
+    own_dist = dist is None
+    dist = dist or init_distributed(cfg.device)
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    todo = list(STAGES) if stage == "all" else [stage]
+    run = cfg.run_dir
+    summary: dict = {"run_dir": str(run), "stages": {}}
+    try:
+        train_ds, held = build_datasets(cfg.data, cfg.sample)
+        seed_everything(getattr(cfg, todo[0]).seed)  # the same initial weights on every rank
+        model = build_model(cfg)
+        meta = {"config": config_to_dict(cfg)}
+        for st in todo:
+            start = init if (init is not None and st == todo[0]) else _previous(run, st)
+            if start is not None:
+                ckpt = load_checkpoint(start)
+                apply_model_state(model, ckpt.model_state, source=start)
+                logger.info("stage %s starts from %s", st, start)
+            ref = None
+            if st == "rl" and cfg.loss.kl_beta > 0:
+                ref = copy.deepcopy(model).eval()
+                for p in ref.parameters():
+                    p.requires_grad_(False)
+            loop_cfg = getattr(cfg, st)
+            if dist.world_size > 1 and not loop_cfg.ddp_find_unused:
+                from dataclasses import replace
+
+                loop_cfg = replace(loop_cfg, ddp_find_unused=True)  # heads idle in a stage
+            repeat = cfg.stage.rl_inner_iters if st == "rl" else 1
+            batches = batch_stream(train_ds, cfg.data.batch_size, cfg.data.seed, dist, repeat)
+            res = run_loop(loop_cfg, model, _stage_fn(st, cfg, ref, dist.rank), batches,
+                           out_dir=run / st, stage=st, dist=dist, observers=observers,
+                           resume=resume, meta={**meta, "run_id": f"{cfg.name}-{st}"})
+            entry = {"checkpoint": str(res.checkpoint), "steps": res.step,
+                     "final_metrics": res.metrics}
+            if dist.is_main:
+                entry["eval"] = evaluate(model, cfg, held)
+                save_checkpoint(run / "model", model.state_dict(), None,
+                                {**meta, "stage": st, "step": res.step})
+                summary["stages"][st] = entry
+                _write_json(run / "eval.json", _merge_eval(run / "eval.json", st, entry))
+        summary["checkpoint"] = str(run / "model.json")
+        return summary
+    finally:
+        if own_dist:
+            shutdown(dist)
+
+
+def _previous(run: Path, stage: str) -> Path | None:
+    """The final checkpoint of the stage before ``stage`` in this run folder, if any."""
+    from maple.train.checkpoint import latest_checkpoint
+
+    i = STAGES.index(stage)
+    for prev in reversed(STAGES[:i]):
+        p = latest_checkpoint(run / prev)
+        if p is not None:
+            return p
+    return None
+
+
+def _merge_eval(path: Path, stage: str, entry: dict) -> dict:
+    data = {}
+    if path.is_file():
+        try:
+            data = json.loads(path.read_text())
+        except ValueError:
+            data = {}
+    data[stage] = entry
+    return data

@@ -1,0 +1,145 @@
+"""`maple train` end to end on a tiny model: stages, resume, DDP, CLI errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+import torch.multiprocessing as mp
+
+from maple.configio import config_to_dict
+from maple.train.checkpoint import load_checkpoint
+from maple.train.data import DataConfig
+from maple.train.loop import LoopConfig
+from maple.train.metrics import read_metrics
+from maple.train.stages import StageConfig
+from maple.train.trainer import TrainConfig, load_model, train
+from tests.model.conftest import TINY_DATA, TINY_MODEL
+
+TORCHRUN_VARS = ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT")
+
+
+def tiny_config(tmp: Path, **loop) -> TrainConfig:
+    lc = LoopConfig(steps=6, lr=1e-3, warmup_steps=2, log_every=1, ckpt_every=3, keep_last=0,
+                    progress=False, **loop)
+    return TrainConfig(
+        name="t", out_dir=str(tmp), eval_limit=0, trace_every=0,
+        data=DataConfig(types=("HighwayCutIn", "Accident"), scenes=2, eval_scenes=0,
+                        window_step=8, batch_size=4, workers=1),
+        sample=TINY_DATA, model=TINY_MODEL, pretrain=replace(lc, steps=2), sft=lc,
+        rl=replace(lc, steps=2))
+
+
+def _losses(path: Path) -> list[float]:
+    return [r["loss/sft"] for r in read_metrics(path)]
+
+
+def test_resume_continues_the_same_loss_sequence(tmp_path, monkeypatch):
+    for var in TORCHRUN_VARS:
+        monkeypatch.delenv(var, raising=False)
+    cfg = tiny_config(tmp_path / "a")
+    train(cfg, "sft")
+    full = _losses(cfg.run_dir / "sft" / "metrics.jsonl")
+    assert len(full) == 6 and all(map(lambda x: x == x, full))
+    # a run killed after its step-3 checkpoint, then resumed
+    b = replace(cfg, out_dir=str(tmp_path / "b"))
+    shutil.copytree(cfg.run_dir, b.run_dir)
+    (b.run_dir / "sft" / "step_00000006.json").unlink()
+    (b.run_dir / "sft" / "step_00000006.safetensors").unlink()
+    train(b, "sft", resume=True)
+    again = _losses(b.run_dir / "sft" / "metrics.jsonl")
+    assert again == pytest.approx(full, rel=1e-6, abs=1e-7)
+
+
+def _ddp_worker(rank: int, world: int, port: int, cfg_json: str) -> None:
+    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank),
+                      MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    torch.set_num_threads(1)
+    from maple.configio import config_from_dict
+
+    cfg = config_from_dict(TrainConfig, json.loads(cfg_json), source="test")
+    train(cfg, "sft")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_two_process_ddp_matches_one_process(tmp_path, monkeypatch):
+    for var in TORCHRUN_VARS:
+        monkeypatch.delenv(var, raising=False)
+    one = tiny_config(tmp_path / "one")
+    # deterministic posterior latents: the ranks' RNG streams differ from one process's
+    one = replace(one, sft=replace(one.sft, steps=3, ckpt_every=0),
+                  stage=StageConfig(sample_posterior=False))
+    train(one, "sft")
+    two = replace(one, out_dir=str(tmp_path / "two"))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    mp.spawn(_ddp_worker, args=(2, port, json.dumps(config_to_dict(two))), nprocs=2, join=True)
+    a = load_checkpoint(one.run_dir / "model.json").model_state
+    b = load_checkpoint(two.run_dir / "model.json").model_state
+    worst = max(float((a[k] - b[k]).abs().max()) for k in a)
+    assert worst < 1e-4, worst
+    # rank 0 alone writes the metrics
+    assert len(read_metrics(two.run_dir / "sft" / "metrics.jsonl")) == 3
+
+
+def _maple(*args, cwd=None):
+    exe = Path(sys.executable).with_name("maple")
+    return subprocess.run([str(exe), *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=600)
+
+
+def test_bad_config_key_is_one_clear_error(tmp_path):
+    r = _maple("train", "--stage", "sft", "--set", "sft.stepz=3",
+               "--set", f"out_dir={tmp_path}")
+    assert r.returncode == 2
+    assert "sft.stepz" in r.stderr and "steps" in r.stderr and "Traceback" not in r.stderr
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[model]\nbackbone = 'gpt9'\n")
+    r = _maple("train", "--config", str(bad))
+    assert r.returncode == 2 and "compact" in r.stderr and str(bad) in r.stderr
+
+
+def test_corrupted_init_checkpoint_is_one_clear_error(tmp_path):
+    j = tmp_path / "x.json"
+    j.write_text("{not json")
+    r = _maple("train", "--stage", "sft", "--init", str(j), "--set", f"out_dir={tmp_path}",
+               "--set", "data.scenes=1", "--set", "data.eval_scenes=0")
+    assert r.returncode == 2 and "x.json" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.slow
+def test_cli_all_stages_leave_a_loadable_checkpoint(tmp_path):
+    cfg = tiny_config(tmp_path)
+    toml = tmp_path / "tiny.toml"
+    toml.write_text(_to_toml(config_to_dict(cfg)))
+    r = _maple("train", "--stage", "all", "--config", str(toml), "--set", "eval_limit=4",
+               "--set", "data.eval_scenes=1")
+    assert r.returncode == 0, r.stderr[-2000:]
+    run = Path(cfg.run_dir)
+    ev = json.loads((run / "eval.json").read_text())
+    assert set(ev) == {"pretrain", "sft", "rl"}
+    assert "eval/ego_ade" in ev["sft"]["eval"] and "eval/reward/total" in ev["rl"]["eval"]
+    model, loaded = load_model(run / "model.json")
+    assert loaded.model == cfg.model and sum(p.numel() for p in model.parameters()) > 0
+    assert load_checkpoint(run / "model.json").meta["stage"] == "rl"
+
+
+def _to_toml(d: dict) -> str:
+    """Run configs are one level deep: scalars, then one table per section."""
+    out = [f"{k} = {json.dumps(v)}" for k, v in d.items()
+           if not isinstance(v, dict) and v is not None]
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.append(f"[{k}]")
+            out += [f"{kk} = {json.dumps(vv)}" for kk, vv in v.items() if vv is not None]
+    return "\n".join(out) + "\n"
