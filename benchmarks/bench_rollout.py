@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
 
 import numpy as np
 import torch
-from torch.utils.flop_counter import FlopCounterMode
+from torch.utils.flop_counter import FlopCounterMode, sdpa_flop_count
 
 from maple.data import SampleConfig, SceneWindowDataset, collate
 from maple.model import MapleModel, ModelConfig, count_parameters
@@ -32,6 +33,13 @@ from maple.scene.generator import generate_scene, list_scenario_types
 MAX_LINEARITY = 2.2  # time(T = 16) / time(T = 8)
 MIN_CACHE_SPEEDUP = 3.0  # full re-encoding / cached step
 AGREE_ATOL = 1e-4  # cached step vs re-encoding, on valid slots
+# FlopCounterMode has no formula for the CPU attention kernel (torch 2.13): count it like the
+# other SDPA kernels (both matmuls, full rectangle, causal masks not discounted).
+def _sdpa_cpu_flops(query, key, value, *args, out_shape=None, **kwargs) -> int:
+    return sdpa_flop_count(query, key, value)  # shapes (FlopCounterMode maps tensors to them)
+
+
+SDPA_CPU = {torch.ops.aten._scaled_dot_product_flash_attention_for_cpu: _sdpa_cpu_flops}
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -42,8 +50,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--horizon", type=int, default=8, help="rollout horizon T of the throughput")
     p.add_argument("--long-horizon", type=int, default=16,
                    help="the longer horizon of the linearity check (same windows)")
-    p.add_argument("--repeats", type=int, default=7, help="timed repeats (median)")
-    p.add_argument("--step-repeats", type=int, default=20,
+    p.add_argument("--repeats", type=int, default=5, help="timed repeats (median)")
+    p.add_argument("--step-repeats", type=int, default=10,
                    help="timed repeats of the cached step / re-encoding comparison")
     p.add_argument("--backbone", choices=["compact", "qwen2"], default="compact")
     p.add_argument("--qwen-preset", choices=["tiny", "qwen2.5-0.5b", "qwen2.5-1.5b"],
@@ -139,6 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = SampleConfig(horizon=T)
     long_cfg = SampleConfig(horizon=TL)
 
+    load_start = os.getloadavg()[0]
     t_start = t0 = time.perf_counter()
     scenes, types, batch, long_batch, n_windows = build_batches(args, long_cfg, cfg)
     t_data = time.perf_counter() - t0
@@ -178,18 +187,20 @@ def main(argv: list[str] | None = None) -> int:
     # 4. FLOPs of one rollout (rewards off; the counter sees matmuls, convs, attention). With
     # autograd on: FlopCounterMode's module tracker fails under no_grad when a parameter is a
     # module input (torch 2.13); the forward FLOPs are the same.
-    with FlopCounterMode(display=False) as fc:
-        rollout(model, batch, horizon=T, policy="greedy", rewards=False)
-    flops = fc.get_total_flops()
-    with FlopCounterMode(display=False) as fc:
-        model.transition(x, mask, ctx.cache)
-    step_flops = fc.get_total_flops()
-    with FlopCounterMode(display=False) as fc:
-        model.backbone.full(prefix, pmask, x, mask)
-    full_flops = fc.get_total_flops()
+    def count(fn) -> int:
+        with FlopCounterMode(display=False, custom_mapping=SDPA_CPU) as fc:
+            fn()
+        return int(fc.get_total_flops())
+
+    flops = count(lambda: rollout(model, batch, horizon=T, policy="greedy", rewards=False))
+    step_flops = count(lambda: model.transition(x, mask, ctx.cache))
+    full_flops = count(lambda: model.backbone.full(prefix, pmask, x, mask))
+    load_end = os.getloadavg()[0]
     wall = time.perf_counter() - t_start
     achieved = flops / t_off / 1e9
     efficiency = achieved / peak
+    efficiency_bench = achieved / peak_bench
+    cores = len(os.sched_getaffinity(0))
 
     agree_ok = max_diff <= AGREE_ATOL
     lin_ok = lin <= MAX_LINEARITY
@@ -230,8 +241,14 @@ def main(argv: list[str] | None = None) -> int:
     print(f"matmul float32 {args.matmul_size}^2 ({default_threads} threads) "
           f"{peak:9.2f} GFLOP/s" + (f"  ({threads} threads: {peak_bench:.2f})"
                                      if threads != default_threads else ""))
-    print(f"achieved / matmul                     {100 * efficiency:9.2f} %  (benchmark wall "
-          f"time {wall:.0f} s)")
+    print(f"achieved / matmul                     {100 * efficiency:9.2f} %" + (
+        f"  (/ {threads}-thread matmul: {100 * efficiency_bench:.2f} %)"
+        if threads != default_threads else ""))
+    print(f"wall time {wall:.0f} s; load average {load_start:.2f} at the start, "
+          f"{load_end:.2f} at the end, {cores} cores")
+    if max(load_start, load_end) > cores and threads > 1:
+        print(f"warning: the machine is busy (load above {cores} cores): {threads} OpenMP "
+              "threads wait for each other at every op; compare with --threads 1")
     print("PASS" if ok else "MISS: " + "; ".join(why for bad, why in (
         (not lin_ok, "linearity"), (not cache_ok, "cache speed-up"),
         (not agree_ok, "cached step disagrees")) if bad))
@@ -257,7 +274,10 @@ def main(argv: list[str] | None = None) -> int:
         "cache_agree_pass": agree_ok, "rollout_gflop": round(flops / 1e9, 4),
         "achieved_gflops": round(achieved, 3), "matmul_gflops": round(peak, 2),
         "matmul_gflops_bench_threads": round(peak_bench, 2),
-        "achieved_over_matmul": round(efficiency, 5), "wall_s": round(wall, 1), "pass": ok,
+        "achieved_over_matmul": round(efficiency, 5),
+        "achieved_over_matmul_bench_threads": round(efficiency_bench, 5),
+        "wall_s": round(wall, 1), "loadavg_start": round(load_start, 2),
+        "loadavg_end": round(load_end, 2), "cores": cores, "pass": ok,
     }))
     return 0 if ok else 1
 

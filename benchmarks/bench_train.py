@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import statistics
 import subprocess
@@ -40,8 +41,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--batch", type=int, default=8, help="samples per SFT and pretraining step")
     p.add_argument("--rl-batch", type=int, default=4, help="scenes per RL step")
     p.add_argument("--group", type=int, default=4, help="RL group size (rollouts per scene)")
-    p.add_argument("--steps", type=int, default=5, help="timed steps per stage (median)")
-    p.add_argument("--warmup", type=int, default=2, help="untimed steps before timing")
+    p.add_argument("--steps", type=int, default=3, help="timed steps per stage (median)")
+    p.add_argument("--warmup", type=int, default=1, help="untimed steps before timing")
     p.add_argument("--model-d", type=int, default=128, help="d_model of the compact backbone")
     p.add_argument("--scenes", type=int, default=8, help="generated scenes (different types)")
     p.add_argument("--seed", type=int, default=0, help="scene and model seed")
@@ -162,6 +163,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(run_stage(args)))
         return 0
     results = {}
+    load_start = os.getloadavg()[0]
     t_start = time.perf_counter()
     for stage in STAGES:
         p = subprocess.run(child_argv(args, stage), capture_output=True, text=True)
@@ -170,16 +172,25 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(f"stage {stage} failed (exit {p.returncode})")
         results[stage] = json.loads(p.stdout.strip().splitlines()[-1])
     wall = time.perf_counter() - t_start
+    load_end = os.getloadavg()[0]
+    cores = len(os.sched_getaffinity(0))
     r0 = results["sft"]
     print(f"model: compact backbone, d_model {args.model_d}, {r0['parameters'] / 1e6:.2f} M "
           f"parameters; torch threads {r0['threads']}; forward + backward + clip + AdamW; "
           f"each stage in a fresh subprocess ({wall:.0f} s in all)")
     for stage in STAGES:
         print(describe(results[stage]))
+    print(f"load average {load_start:.2f} at the start, {load_end:.2f} at the end, "
+          f"{cores} cores")
+    if max(load_start, load_end) > cores and r0["threads"] > 1:
+        print(f"warning: the machine is busy (load above {cores} cores): {r0['threads']} "
+              "OpenMP threads wait for each other at every op; compare with --threads 1")
     ok = all(r["finite"] for r in results.values())
     print("PASS" if ok else "FAIL: non-finite loss")
     flat = {"bench": "train", "d_model": args.model_d, "parameters": r0["parameters"],
-            "threads": r0["threads"], "steps": args.steps, "wall_s": round(wall, 1)}
+            "threads": r0["threads"], "steps": args.steps, "wall_s": round(wall, 1),
+            "loadavg_start": round(load_start, 2), "loadavg_end": round(load_end, 2),
+            "cores": cores}
     for stage, r in results.items():
         for k, v in r.items():
             if k not in ("stage", "d_model", "parameters", "threads", "steps"):

@@ -7,7 +7,9 @@ the context once (KV cache), then for frames ``d = 0..T``:
    tokens (``x_0`` are the track queries from the perceived states);
 2. decode ``z_d``: the state head (DYN / MS / TS), the ego planner P^e (its command's mode, or
    a mode drawn from the ego mode scorer), each reactive agent's planner P^{pi(a_j)}, and the
-   motion head for every agent (used for background agents);
+   motion head for every agent (used for background agents); planners and motion head predict
+   residuals to each agent's constant-velocity trajectory (its current speed along its
+   heading);
 3. advance: each agent's state at frame ``d + 1`` is read off its decoded trajectory at the
    rollout stride (ego and reactive: their planner's plan; background: the motion head's mode,
    or their logged future with ``background="log"``), and fed back:
@@ -304,6 +306,8 @@ def rollout(
     wstride = rep(batch.waypoint_stride).to(torch.float32)
     step_s = stride * DT
     u = stride / wstride
+    W = batch.future.shape[3]
+    wp_t = torch.arange(1, W + 1, device=dev, dtype=torch.float32)[None] * (wstride * DT)[:, None]
     states = states_from_dyn(rep(batch.perceived)) * mask[..., None]  # (N, A, 5) frame 0
     log_states, log_valid = rep(batch.rollout), rep(batch.rollout_valid)
 
@@ -343,6 +347,9 @@ def rollout(
             planner[:, 1:] = torch.where(mask[:, 1:Nc], choice + 1, -1)
             pending_select = False
         pose = states[..., :3]
+        # constant-velocity anchor of every agent in its own frame: (N, A, W, 2)
+        base = torch.stack([states[..., 3:4] * wp_t[:, None, :],
+                            torch.zeros_like(wp_t[:, None, :]).expand(N, A, -1)], -1)
         # state head
         dyn, ms, ts = model.state_head(z, map_tokens, map_mask)
         # ego planner
@@ -353,7 +360,7 @@ def rollout(
                                None if tgt is None else tgt[:, 0], tv[:, 0], latent,
                                generator, cfg.pos_scale,
                                z_given=None if given is None else given[:, 0],
-                               sample=sample_posterior)
+                               sample=sample_posterior, base=base[:, 0])
         ego_all = from_local(eo.traj, pose[:, 0, None])  # (N, K, W, 2)
         mlog = model.mode_scorer(z[:, 0])  # (N, K)
         logp = eo.logp_z if policy == "sample" else torch.zeros(N, device=dev)
@@ -376,7 +383,7 @@ def rollout(
             ro = model.planners(hz, pid, None if tgt is None else tgt[:, 1:Nc].flatten(0, 1),
                                 tv[:, 1:Nc].flatten(0, 1), latent, generator, cfg.pos_scale,
                                 z_given=None if given is None else given[:, 1:].flatten(0, 1),
-                                sample=sample_posterior)
+                                sample=sample_posterior, base=base[:, 1:Nc].flatten(0, 1))
             r_plan = from_local(ro.traj[:, 0].view(N, NR, *ro.traj.shape[2:]), pose[:, 1:Nc])
             if policy == "sample":
                 logp = logp + (ro.logp_z.view(N, NR) * mask[:, 1:Nc]).sum(-1)
@@ -389,6 +396,7 @@ def rollout(
         plans = torch.cat([ego_plan[:, None], r_plan], 1)  # (N, Nc, W, 2)
         # motion head (every slot; followed by background agents)
         mot_local, mot_logits = model.motion_head(z)  # (N, A, Km, W, 2), (N, A, Km)
+        mot_local = mot_local + base[:, :, None]
         mot = from_local(mot_local.flatten(2, 3), pose).unflatten(2, mot_local.shape[2:4])
         mot_mode = mot_logits.argmax(-1) if replay is None else replay.motion_mode[:, :, d]
         # record

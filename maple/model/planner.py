@@ -11,7 +11,8 @@ Per row (an agent token ``h`` (N, D) and its planner index (N,)):
 - a GRU decoder that rolls ``z`` (with a mode embedding) into ``W`` waypoint offsets; their
   cumulative sum gives waypoints ``(N, K, W, 2)`` in the agent's own frame (origin at its
   current position, +x along its heading), ``K`` modes (the ego planner: one per navigation
-  command; behaviour planners: ``K = 1``).
+  command; behaviour planners: ``K = 1``), as a residual to an anchor trajectory when one is
+  given (the rollout anchors on constant velocity, a standard prior in motion forecasting).
 """
 
 from __future__ import annotations
@@ -122,17 +123,21 @@ class VAEPlanner(nn.Module):
     def forward(self, h: Tensor, idx: Tensor, target: Tensor | None = None,
                 target_valid: Tensor | None = None, latent: LatentMode = "prior_mean",
                 generator: torch.Generator | None = None, pos_scale: float = 32.0,
-                z_given: Tensor | None = None, sample: bool = True) -> PlanOutput:
+                z_given: Tensor | None = None, sample: bool = True,
+                base: Tensor | None = None) -> PlanOutput:
         """``h`` (N, D); ``idx`` (N,) planner index; ``target`` (N, W, 2) ground-truth
         waypoints in the agent frame (for the posterior) with ``target_valid`` (N, W);
         ``z_given`` (N, L): decode this latent instead of drawing one (replaying an action);
         ``sample``: in training mode the posterior latent is drawn (reparameterised), else its
-        mean is used."""
+        mean is used. ``base`` (N, W, 2): an anchor trajectory in the agent frame (the rollout
+        passes constant velocity); the decoder predicts the residual to it, and the posterior
+        sees the target's residual."""
         mu_p, ls_p = self._split(self.prior(h, idx))
         mu_q = ls_q = None
         if target is not None:
             tv = target_valid.to(h.dtype)
-            tin = torch.cat([(target / pos_scale * tv[..., None]).flatten(1), tv], -1)
+            res = target if base is None else target - base
+            tin = torch.cat([(res / pos_scale * tv[..., None]).flatten(1), tv], -1)
             mu_q, ls_q = self._split(self.post(torch.cat([h, tin], -1), idx))
         if z_given is not None:
             z = z_given.detach()
@@ -149,4 +154,7 @@ class VAEPlanner(nn.Module):
         else:
             raise ValueError(f"unknown latent mode {latent!r}")
         logp = gaussian_logp(z.detach(), mu_p, ls_p)
-        return PlanOutput(self.decode(h, z, idx), mu_p, ls_p, mu_q, ls_q, z, logp)
+        traj = self.decode(h, z, idx)
+        if base is not None:
+            traj = traj + base[:, None]
+        return PlanOutput(traj, mu_p, ls_p, mu_q, ls_q, z, logp)
