@@ -23,6 +23,12 @@ def train_command(
         help="Checkpoint the first stage starts from (default: the previous stage's).")] = None,
     observer: Annotated[list[str] | None, typer.Option(
         help="Observer receiving rollout traces, 'package.module:Class' (repeatable).")] = None,
+    log_rerun: Annotated[bool, typer.Option(
+        "--log-rerun", help="Record rollout steps to <rerun-dir>/<run>.rrd (Rerun).")] = False,
+    rerun_every: Annotated[int, typer.Option(
+        help="With --log-rerun: log the first sample of every N-th batch.")] = 10,
+    rerun_dir: Annotated[Path, typer.Option(
+        help="With --log-rerun: folder of the recordings.")] = Path("recordings"),
     list_keys: Annotated[bool, typer.Option(
         "--list-keys", help="Print every config key with its doc and exit.")] = False,
     quiet: Annotated[bool, typer.Option(help="No per-stage log lines.")] = False,
@@ -40,7 +46,17 @@ def train_command(
     logging.basicConfig(level=logging.WARNING if quiet else logging.INFO,
                         format="[%(name)s] %(message)s", stream=sys.stderr)
     cfg = load_train_config(config, set_ or ())
-    observers = ObserverList([load_observer(s) for s in observer or ()])
+    obs = [load_observer(s) for s in observer or ()]
+    if log_rerun:
+        if rerun_every < 1:
+            from maple.errors import MapleInputError
+
+            raise MapleInputError("must be at least 1", field="--rerun-every")
+        # the Rerun logger lives in workbench/ and is imported lazily (maple/ never imports it)
+        obs.append(load_observer("workbench.rerun_log:RerunObserver", out_dir=str(rerun_dir),
+                                 every=rerun_every))
+        cfg = _with_trace_every(cfg)
+    observers = ObserverList(obs)
     summary = train(cfg, stage, resume=resume, observers=observers, init=init)  # type: ignore[arg-type]
     for st, entry in summary["stages"].items():
         ev = entry.get("eval", {})
@@ -51,3 +67,10 @@ def train_command(
                    + (f" | held-out {line}" if line else ""))
     typer.echo(f"model: {summary['checkpoint']}")
     (Path(summary["run_dir"]) / "summary.json").write_text(json.dumps(summary, indent=2))
+
+
+def _with_trace_every(cfg):
+    """With --log-rerun every step's trace goes to the observer, which keeps every N-th."""
+    from dataclasses import replace
+
+    return replace(cfg, trace_every=1)

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The main job on the built-in generator, from a fresh clone: set up .venv, generate a scene
-# set and print its summary, inspect one scene and render it.
+# set and print its summary, inspect one scene and render it, then train the tiny preset through
+# pretraining, rollout SFT and GRPO (a few minutes on 2 CPU cores; rerunning resumes).
 # Usage: bash scripts/demo.sh [N_SCENES]   (outputs under out/)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -10,3 +11,4 @@ N=${1:-64}
 first=$(ls out/scenes/*.json.gz | head -n 1)
 .venv/bin/maple scenes info "$first"
 .venv/bin/maple scenes render "$first" -o out/scene.png
+.venv/bin/maple train --stage all --config configs/tiny.toml --set out_dir=out/runs --resume

@@ -1,12 +1,20 @@
-"""The `maple-workbench` command line (Rerun recordings and the viser app build on this)."""
+"""The `maple-workbench` command line: Rerun recordings (record, open) and, later, the viser app.
+
+Only this module prints (the library modules log).
+"""
 
 from __future__ import annotations
 
+import os
+import shutil
+import subprocess
 import sys
+from pathlib import Path
+from typing import Annotated
 
 import typer
 
-from maple.errors import MapleError
+from maple.errors import MapleError, MapleInputError
 
 app = typer.Typer(
     name="maple-workbench",
@@ -15,6 +23,11 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     add_completion=False,
 )
+
+SETUP_HELP = ("A planner setup, repeatable; comma-separated tokens: 'default' (planners from "
+              "the behaviour categories), 'selector' (the RL selector's choice), 'planner=K' "
+              "(every reactive agent uses behaviour planner K), 'scorer' (the ego mode from "
+              "the mode scorer), 'sample' (sampled latents), 'log' (background from the log).")
 
 
 @app.command("versions")
@@ -27,6 +40,156 @@ def versions() -> None:
 
     typer.echo(f"maple {maple.__version__}, rerun-sdk {rerun.__version__}, viser "
                f"{viser.__version__}")
+
+
+def parse_setup(text: str, num_planners: int) -> dict:
+    """A ``--planner`` setup string -> rollout keyword arguments (see SETUP_HELP)."""
+    kw: dict = {"policy": "greedy", "ego_mode": "command", "select_planners": False,
+                "background": "motion", "planner": None}
+    for tok in filter(None, (t.strip() for t in text.split(","))):
+        if tok == "default":
+            pass
+        elif tok == "selector":
+            kw["select_planners"] = True
+        elif tok == "scorer":
+            kw["ego_mode"] = "scorer"
+        elif tok == "sample":
+            kw["policy"] = "sample"
+        elif tok == "log":
+            kw["background"] = "log"
+        elif tok.startswith("planner="):
+            try:
+                k = int(tok.split("=", 1)[1])
+            except ValueError:
+                k = -1
+            if not 1 <= k <= num_planners:
+                raise MapleInputError(f"planner must be 1..{num_planners}, got {tok!r}",
+                                      field="--planner")
+            kw["planner"] = k
+        else:
+            raise MapleInputError(f"unknown token {tok!r} in setup {text!r}; {SETUP_HELP}",
+                                  field="--planner")
+    return kw
+
+
+def _load_scene(spec: str):
+    """A scene file, or TYPE@SEED to generate one."""
+    from maple.scene.generator import generate_scene, list_scenario_types
+    from maple.scene.io import load_scene
+
+    if "@" in spec and not Path(spec).exists():
+        name, _, seed = spec.partition("@")
+        if name not in list_scenario_types():
+            raise MapleInputError(f"unknown scenario type {name!r} (see `maple scenes types`)",
+                                  field="--scene")
+        try:
+            return generate_scene(name, int(seed))
+        except ValueError as e:
+            raise MapleInputError(f"seed must be an integer, got {seed!r}",
+                                  field="--scene") from e
+    return load_scene(spec)
+
+
+@app.command("record")
+def record(
+    scene: Annotated[str, typer.Option(help="A scene file (.json / .json.gz) or TYPE@SEED.")],
+    out: Annotated[Path, typer.Option("-o", "--out", help="The .rrd file to write.")],
+    checkpoint: Annotated[Path | None, typer.Option(
+        help="A model checkpoint (model.json of a run); none: an untrained model.")] = None,
+    planner: Annotated[list[str] | None, typer.Option(help=SETUP_HELP)] = None,
+    t: Annotated[int | None, typer.Option(help="Window start step (default: the first).")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of sampled setups.")] = 0,
+) -> None:
+    """Record the latent rollouts of one scene, one per planner setup, side by side in one
+    Rerun recording (to share a case with a colleague)."""
+    import torch
+
+    from maple.data.dataset import collate
+    from maple.data.samples import make_sample, valid_windows
+    from maple.rollout import rollout
+    from workbench.rerun_log import RolloutLogger
+
+    if out.suffix != ".rrd":
+        raise MapleInputError("the output must be a .rrd file", source=out)
+    if checkpoint is None:
+        from maple.data.config import SampleConfig
+        from maple.model import MapleModel, ModelConfig
+
+        torch.manual_seed(0)
+        model, data = MapleModel(ModelConfig(), SampleConfig()).eval(), SampleConfig()
+        typer.echo("no --checkpoint: recording an untrained model (random weights)", err=True)
+    else:
+        from maple.train.trainer import load_model
+
+        model, cfg = load_model(checkpoint)
+        data = cfg.sample
+    sc = _load_scene(scene)
+    wins = valid_windows(sc, data)
+    if not wins:
+        raise MapleInputError("no window of this scene fits the model's sample config",
+                              source=scene)
+    start = wins[0] if t is None else t
+    if start not in wins:
+        raise MapleInputError(f"t={start} is not a valid window start (valid: {wins[0]}.."
+                              f"{wins[-1]})", field="--t")
+    batch = collate([make_sample(sc, start, data)])
+    setups = planner or ["default", "selector"]
+    gen = torch.Generator().manual_seed(seed)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".partial.rrd")
+    with RolloutLogger(tmp) as log:
+        log.log_map(sc)
+        for i, text in enumerate(setups):
+            kw = parse_setup(text, model.num_planners)
+            k = kw.pop("planner")
+            po = None if k is None else torch.full((1, batch.num_reactive), k + 1)
+            with torch.no_grad():
+                tr = rollout(model, batch, planner_override=po, generator=gen, **kw)
+            name = "".join(c if c.isalnum() else "_" for c in text) or f"setup{i}"
+            log.log_trace(tr.detach(), train_step=i, prefix=name)
+            r = tr.rewards
+            typer.echo(f"{text}: return {float(r.total[0]):.2f}, collisions "
+                       f"{int(tr.collision[0, :, 1:].any(-1).sum())}, min TTC "
+                       f"{float(tr.ttc[0, :, 1:].min()):.2f} s")
+    os.replace(tmp, out)
+    typer.echo(f"wrote {out} ({len(setups)} setups of {sc.meta.scene_id} at t={start})")
+
+
+def _has_display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+@app.command("open")
+def open_(
+    path: Annotated[Path, typer.Argument(help="A .rrd recording.")],
+    web: Annotated[bool | None, typer.Option(
+        "--web/--native", help="Web viewer (default where there is no display) or native.")] = None,
+    host: Annotated[str, typer.Option(help="Address the web viewer binds to.")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="Web viewer HTTP port.")] = 9090,
+) -> None:
+    """Open a recording in the Rerun viewer bundled with rerun-sdk; without a display, serve
+    the web viewer on 127.0.0.1 and print its address."""
+    from workbench.recordings import list_entities
+
+    list_entities(path)  # a clear error for a missing or corrupted file
+    exe = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
+    if exe is None:
+        raise MapleInputError("the rerun viewer binary is not installed (pip install rerun-sdk)")
+    use_web = (not _has_display()) if web is None else web
+    if not use_web:
+        os.execv(exe, [exe, str(path)])
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        typer.echo(f"warning: serving on {host}: reachable from other machines", err=True)
+    grpc = port + 1
+    cmd = [exe, "--serve-web", "--bind", host, "--web-viewer-port", str(port), "--port",
+           str(grpc), str(path)]
+    typer.echo(f"serving {path} at http://{host}:{port}/?url=rerun%2Bhttp%3A%2F%2F{host}%3A"
+               f"{grpc}%2Fproxy (Ctrl-C stops)", err=False)
+    sys.stdout.flush()
+    try:
+        sys.exit(subprocess.call(cmd))
+    except KeyboardInterrupt:
+        sys.exit(0)
 
 
 def main() -> None:

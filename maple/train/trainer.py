@@ -187,6 +187,11 @@ def train(cfg: TrainConfig, stage: Stage = "all", *, resume: bool = False,
     summary: dict = {"run_dir": str(run), "stages": {}}
     try:
         train_ds, held = build_datasets(cfg.data, cfg.sample)
+        if observers is not None:  # observers that draw maps look scenes up by id
+            lookup = {sc.meta.scene_id: sc for sc in train_ds.scenes}
+            for o in observers.observers:
+                if getattr(o, "scenes", False) is None:
+                    o.scenes = lookup
         seed_everything(getattr(cfg, todo[0]).seed)  # the same initial weights on every rank
         model = build_model(cfg)
         meta = {"config": config_to_dict(cfg)}

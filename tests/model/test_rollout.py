@@ -154,3 +154,24 @@ def test_frames_round_trip_and_advance():
     still = advance(torch.tensor([[0.0, 0.0, 1.0, 0.0, 0.0]]), torch.zeros(1, 6, 2),
                     torch.tensor([1.0]), torch.tensor([0.5]))
     assert still[0, 2] == 1.0 and still[0, 3] == 0.0
+
+
+def test_qwen2_weights_from_a_local_folder(tmp_path, tiny_batch):
+    transformers = pytest.importorskip("transformers")
+    from maple.errors import MapleInputError
+    from maple.model.backbone import QWEN2_PRESETS
+
+    qc = transformers.Qwen2Config(vocab_size=16, max_position_embeddings=512,
+                                  **QWEN2_PRESETS["tiny"])
+    torch.manual_seed(3)
+    ref = transformers.Qwen2Model(qc)
+    ref.save_pretrained(tmp_path / "qwen")
+    cfg = QWEN_TINY.__class__(**{**QWEN_TINY.__dict__, "qwen_path": str(tmp_path / "qwen")})
+    model = tiny_model(cfg).eval()
+    w = model.backbone.llm.layers[0].self_attn.q_proj.weight
+    assert torch.equal(w, ref.layers[0].self_attn.q_proj.weight)
+    with torch.no_grad():
+        rollout(model, tiny_batch, horizon=1, rewards=False).validate()
+    bad = QWEN_TINY.__class__(**{**QWEN_TINY.__dict__, "qwen_path": str(tmp_path / "none")})
+    with pytest.raises(MapleInputError, match="config.json"):
+        tiny_model(bad)

@@ -1,0 +1,361 @@
+"""Reading Rerun recordings of :mod:`workbench.rerun_log` back into arrays.
+
+:func:`read_recording` loads a ``.rrd`` file through ``rerun.chunk.RrdReader`` (rerun-sdk 0.41;
+``rerun.dataframe`` no longer exists) into a :class:`RecordingData`: the maps, one
+:class:`TraceData` per logged trace (per-rollout-step arrays of every group member) and the
+loss / metric series. A file without footer (the writer was killed) is read by a whole-file
+scan; one whose last message was cut off mid-write is read up to its last complete message.
+:func:`list_entities` lists the entity paths. Bad files raise
+:class:`~maple.errors.MapleInputError` naming the file.
+"""
+
+from __future__ import annotations
+
+import struct
+import tempfile
+import warnings
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from maple.errors import MapleInputError
+from workbench.rerun_log import MAP_KINDS, REWARD_TERMS, STEP_TERMS, reward_path
+
+_SKIP = ("rerun.controls.RowId", "log_time")
+
+
+@dataclass
+class MapData:
+    """A scene's static map: ``polylines[kind]`` (P, 2) world arrays for kind in
+    :data:`~workbench.rerun_log.MAP_KINDS`; ``offset`` (2,) its layout translation."""
+
+    scene: str
+    offset: np.ndarray
+    polylines: dict[str, list[np.ndarray]] = field(default_factory=dict)
+
+
+@dataclass
+class Collision:
+    group: int
+    rollout_step: int
+    slot: int
+    agent_id: str
+    text: str
+
+
+@dataclass
+class TraceData:
+    """One logged trace. Axis order: G group members, R frames (``rollout_step`` 0..T), A agent
+    slots, Nc controlled slots, T steps (d = 1..T). World frame.
+
+    ``positions`` (G, R, A, 2) and ``yaw`` (G, R, A) box centres and headings (NaN where no box
+    was logged: invalid or padding); ``planner`` (G, Nc) pool ids (-1 padding) with
+    ``planner_name`` (G, Nc) names ("" padding); ``ttc`` (G, R, A) seconds, clipped as logged
+    (NaN invalid); ``min_ttc`` (G, R); ``rewards[term]`` (G,) for
+    :data:`~workbench.rerun_log.REWARD_TERMS` plus ``vehicle_agent`` (G, Nc); ``step_rewards
+    [term]`` (G, Nc, T); ``collisions`` the collision events; ``sim_time`` (R,) or None.
+    """
+
+    key: str
+    train_step: int
+    prefix: str
+    scene: str
+    sample: int
+    group_size: int
+    num_controlled: int
+    agent_ids: list[str]
+    roles: np.ndarray
+    mask: np.ndarray
+    planner_names: list[str]
+    dt: float
+    rollout_step: np.ndarray
+    sim_time: np.ndarray | None
+    positions: np.ndarray
+    yaw: np.ndarray
+    planner: np.ndarray
+    planner_name: list[list[str]]
+    ttc: np.ndarray
+    min_ttc: np.ndarray
+    rewards: dict[str, np.ndarray]
+    step_rewards: dict[str, np.ndarray]
+    collisions: list[Collision]
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.rollout_step.shape[0])
+
+
+@dataclass
+class RecordingData:
+    """Everything read from one recording file."""
+
+    path: Path
+    application_id: str
+    recording_id: str
+    entities: list[str]
+    blueprint_entities: list[str]
+    maps: dict[str, MapData]
+    traces: list[TraceData]
+    losses: dict[str, tuple[np.ndarray, np.ndarray]]
+    """name -> (train steps, values)."""
+    metrics: dict[str, tuple[np.ndarray, np.ndarray]]
+
+    @property
+    def has_blueprint(self) -> bool:
+        return bool(self.blueprint_entities)
+
+    def trace(self, train_step: int | None = None, prefix: str | None = None) -> TraceData:
+        """The (first) trace of ``train_step`` and ``prefix`` (None: any); KeyError if none."""
+        for t in self.traces:
+            if (train_step is None or t.train_step == train_step) and (
+                    prefix is None or t.prefix == prefix):
+                return t
+        raise KeyError(f"no trace at train_step {train_step} with prefix {prefix!r}")
+
+
+# ------------------------------------------------------------------------------------------
+# file access
+
+
+def _complete_prefix(path: Path) -> int | None:
+    """Byte length of the leading complete messages of an .rrd stream (None: not an rrd)."""
+    data = path.read_bytes()
+    if len(data) < 12 or data[:4] != b"RRF2":
+        return None
+    off = 12
+    while off + 16 <= len(data):
+        kind, length = struct.unpack_from("<QQ", data, off)
+        if kind == 0 or off + 16 + length > len(data):
+            break
+        off += 16 + length
+    return off
+
+
+def _chunks(path: Path, store: str = "recording") -> tuple[Any, list]:
+    """(store entry, chunks) of the first recording (or blueprint) store of ``path``."""
+    import rerun.chunk as rc
+
+    def read(p: Path) -> tuple[Any, list]:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "no footer/manifest": a killed writer
+            reader = rc.RrdReader(str(p))
+            entries = reader.recordings() if store == "recording" else reader.blueprints()
+            if not entries:
+                return None, []
+            return entries[0], reader.stream(store=entries[0]).to_chunks()
+
+    if not path.exists():
+        raise MapleInputError("no such recording file", source=path)
+    if not path.is_file():
+        raise MapleInputError("not a file", source=path)
+    try:
+        return read(path)
+    except Exception as err:  # noqa: BLE001 - rerun raises RuntimeError / ValueError
+        first = err
+    # a message cut off mid-write (the writer was killed): read the complete ones
+    n = _complete_prefix(path)
+    if n and n > 12 and n < path.stat().st_size:
+        with tempfile.TemporaryDirectory() as tmp:
+            cut = Path(tmp) / "cut.rrd"
+            cut.write_bytes(path.read_bytes()[:n])
+            try:
+                return read(cut)
+            except Exception:  # noqa: BLE001
+                pass
+    raise MapleInputError(f"not a readable Rerun recording ({first})", source=path) from None
+
+
+def _table(chunks: list) -> dict[str, dict[str, list]]:
+    """entity path (without the leading '/') -> column name -> values (rows of all chunks;
+    ``__static`` tells static rows; a column a chunk lacks holds None there)."""
+    parts: dict[str, list[tuple[dict[str, list], int]]] = defaultdict(list)
+    for ch in chunks:
+        rb = ch.to_record_batch()
+        cols = {n: rb.column(n).to_pylist() for n in rb.schema.names if n not in _SKIP}
+        cols["__static"] = [bool(ch.is_static)] * rb.num_rows
+        parts[str(ch.entity_path).lstrip("/")].append((cols, rb.num_rows))
+    out: dict[str, dict[str, list]] = {}
+    for ent, pieces in parts.items():
+        names = {n for cols, _ in pieces for n in cols}
+        out[ent] = {n: [v for cols, rows in pieces for v in cols.get(n, [None] * rows)]
+                    for n in names}
+    return out
+
+
+def list_entities(path: str | Path, *, blueprint: bool = False) -> list[str]:
+    """Sorted entity paths of the recording in ``path`` (``blueprint``: of its blueprint)."""
+    _, chunks = _chunks(Path(path), "blueprint" if blueprint else "recording")
+    return sorted({str(ch.entity_path).lstrip("/") for ch in chunks})
+
+
+# ------------------------------------------------------------------------------------------
+# decoding
+
+
+def _one(v: Any) -> Any:
+    return v[0] if isinstance(v, list) and v else v
+
+
+def _rows(tab: dict[str, list], **where: Any) -> list[int]:
+    n = len(tab.get("__static", []))
+    keep = []
+    for i in range(n):
+        if all(_one(tab.get(k, [None] * n)[i]) == v for k, v in where.items()):
+            keep.append(i)
+    return keep
+
+
+def _read_map(tables: dict, ent: str) -> tuple[str, np.ndarray] | None:
+    parts = ent.split("/")
+    if len(parts) != 2 or parts[0] != "world":
+        return None
+    tr = tables[ent].get("Transform3D:translation")
+    if not tr or tr[-1] is None:
+        return None
+    return parts[1], np.asarray(_one(tr[-1]), dtype=np.float64)[:2]
+
+
+def _scalars(tab: dict[str, list] | None, rows: list[int]) -> list[np.ndarray]:
+    if tab is None:
+        return []
+    return [np.asarray(tab["Scalars:scalars"][i], dtype=np.float64) for i in rows]
+
+
+def _decode_trace(tables: dict, meta_ent: str, row: int) -> TraceData:
+    meta = {k: v[row] for k, v in tables[meta_ent].items()}
+    key = str(_one(meta["key"]))
+    step = int(_one(meta["train_step"]))
+    prefix = str(_one(meta["prefix"])) or None
+    G, R = int(_one(meta["group_size"])), int(_one(meta["frames"]))
+    nc = int(_one(meta["num_controlled"]))
+    ids = [str(a) for a in meta["agent_ids"]]
+    A = len(ids)
+    names = [str(n) for n in meta["planner_names"]]
+    world = str(_one(meta["world"]))
+    pos = np.full((G, R, A, 2), np.nan)
+    yaw = np.full((G, R, A), np.nan)
+    ttc = np.full((G, R, A), np.nan)
+    min_ttc = np.full((G, R), np.nan)
+    for q in range(G):
+        tab = tables.get(f"{world}/group_{q}/agents")
+        for i in _rows(tab, trace=key) if tab else []:
+            d = int(tab["rollout_step"][i])
+            slot = np.asarray(tab["slot"][i], dtype=np.int64)
+            if len(slot) == 0:
+                continue
+            c = np.asarray(tab["Boxes3D:centers"][i], dtype=np.float64)
+            quat = np.asarray(tab["Boxes3D:quaternions"][i], dtype=np.float64)
+            pos[q, d, slot] = c[:, :2]
+            yaw[q, d, slot] = 2 * np.arctan2(quat[:, 2], quat[:, 3])
+        for ent, out in ((f"plots/ttc/{key}/group_{q}", ttc[q]),
+                         (f"plots/ttc_min/{key}/group_{q}", min_ttc[q])):
+            tab = tables.get(ent)
+            if tab is None:
+                continue
+            rows = _rows(tab)
+            rows = [i for i in rows if not tab["__static"][i]]
+            for i, vals in zip(rows, _scalars(tab, rows), strict=True):
+                out[int(tab["rollout_step"][i])] = vals if out.ndim == 2 else vals[0]
+    planner = np.asarray(meta["planner"], dtype=np.int64).reshape(G, nc)
+    pname = [[names[p] if 0 <= p < len(names) else "" for p in planner[q]] for q in range(G)]
+    rewards: dict[str, np.ndarray] = {}
+    step_rewards: dict[str, np.ndarray] = {}
+    if bool(_one(meta["has_rewards"])):
+        for term in (*REWARD_TERMS, "vehicle_agent"):
+            vals = []
+            for q in range(G):
+                tab = tables.get(reward_path(term, q, prefix))
+                rows = _rows(tab, trace=key) if tab else []
+                got = _scalars(tab, rows)
+                vals.append(got[-1] if got else np.full(nc if term == "vehicle_agent" else 1,
+                                                        np.nan))
+            arr = np.stack(vals)
+            rewards[term] = arr if term == "vehicle_agent" else arr[:, 0]
+        for term in STEP_TERMS:
+            arr = np.full((G, nc, R - 1), np.nan)
+            for q in range(G):
+                tab = tables.get(f"plots/reward_step/{key}/{term}/group_{q}")
+                if tab is None:
+                    continue
+                rows = [i for i in _rows(tab) if not tab["__static"][i]]
+                for i, v in zip(rows, _scalars(tab, rows), strict=True):
+                    arr[q, :, int(tab["rollout_step"][i]) - 1] = v
+            step_rewards[term] = arr
+    collisions = []
+    tab = tables.get("events/collisions")
+    for i in _rows(tab, trace=key) if tab else []:
+        for g, s, text in zip(tab["group"][i], tab["slot"][i], tab["TextLog:text"][i],
+                              strict=True):
+            collisions.append(Collision(int(g), int(tab["rollout_step"][i]), int(s),
+                                        ids[int(s)], str(text)))
+    sim = None
+    tab = tables.get(f"{world}/group_0/agents")
+    if tab and "sim_time" in tab:
+        rows = _rows(tab, trace=key)
+        st = [tab["sim_time"][i] for i in rows]
+        if st and all(s is not None for s in st):
+            sim = np.array([s.total_seconds() if hasattr(s, "total_seconds") else s / 1e9
+                            for s in st])
+    return TraceData(
+        key=key, train_step=step, prefix=prefix or "", scene=str(_one(meta["scene"])),
+        sample=int(_one(meta["sample"])), group_size=G, num_controlled=nc, agent_ids=ids,
+        roles=np.asarray(meta["roles"], dtype=np.int64),
+        mask=np.asarray(meta["mask"], dtype=bool), planner_names=names,
+        dt=float(_one(meta["dt"])), rollout_step=np.arange(R), sim_time=sim, positions=pos,
+        yaw=yaw, planner=planner, planner_name=pname, ttc=ttc, min_ttc=min_ttc,
+        rewards=rewards, step_rewards=step_rewards, collisions=collisions)
+
+
+def _series(tables: dict, root: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    out = {}
+    for ent, tab in tables.items():
+        if not ent.startswith(root + "/") or "Scalars:scalars" not in tab:
+            continue
+        rows = [i for i in range(len(tab["__static"])) if not tab["__static"][i]]
+        steps = np.array([int(tab["train_step"][i]) for i in rows], dtype=np.int64)
+        vals = np.array([_one(tab["Scalars:scalars"][i]) for i in rows], dtype=np.float64)
+        order = np.argsort(steps, kind="stable")
+        out[ent[len(root) + 1:]] = (steps[order], vals[order])
+    return out
+
+
+def read_recording(path: str | Path) -> RecordingData:
+    """Load a recording written by :class:`workbench.rerun_log.RolloutLogger`."""
+    path = Path(path)
+    entry, chunks = _chunks(path)
+    if entry is None:
+        raise MapleInputError("the file holds no recording", source=path)
+    try:
+        _, bp = _chunks(path, "blueprint")
+        tables = _table(chunks)
+        maps: dict[str, MapData] = {}
+        for ent in list(tables):
+            found = _read_map(tables, ent)
+            if found:
+                maps[found[0]] = MapData(found[0], found[1])
+        for scene, m in maps.items():
+            for kind in MAP_KINDS:
+                tab = tables.get(f"world/{scene}/map/{kind}")
+                if tab and tab.get("LineStrips3D:strips"):
+                    m.polylines[kind] = [np.asarray(s, dtype=np.float64)[:, :2]
+                                         for s in tab["LineStrips3D:strips"][-1]]
+        traces = []
+        for ent in sorted(e for e in tables if e.startswith("traces/")):
+            for row in range(len(tables[ent]["__static"])):
+                traces.append(_decode_trace(tables, ent, row))
+        traces.sort(key=lambda t: (t.train_step, t.prefix, t.key))
+        return RecordingData(
+            path=path, application_id=str(entry.application_id),
+            recording_id=str(entry.recording_id), entities=sorted(tables),
+            blueprint_entities=sorted({str(c.entity_path).lstrip("/") for c in bp}),
+            maps=maps, traces=traces, losses=_series(tables, "losses"),
+            metrics=_series(tables, "metrics"))
+    except (KeyError, ValueError, TypeError, IndexError) as err:
+        raise MapleInputError(f"not a MAPLE rollout recording ({err!r})", source=path) from None
+
+
+__all__ = ["Collision", "MapData", "RecordingData", "TraceData", "list_entities",
+           "read_recording"]
