@@ -11,4 +11,5 @@ N=${1:-64}
 first=$(ls out/scenes/*.json.gz | head -n 1)
 .venv/bin/maple scenes info "$first"
 .venv/bin/maple scenes render "$first" -o out/scene.png
-.venv/bin/maple train --stage all --config configs/tiny.toml --set out_dir=out/runs --resume
+.venv/bin/maple train --stage all --config configs/tiny.toml --set out_dir=out/runs --resume \
+  --log-rerun --rerun-dir out/recordings

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -186,10 +185,7 @@ def open_(
     typer.echo(f"serving {path} at http://{host}:{port}/?url=rerun%2Bhttp%3A%2F%2F{host}%3A"
                f"{grpc}%2Fproxy (Ctrl-C stops)", err=False)
     sys.stdout.flush()
-    try:
-        sys.exit(subprocess.call(cmd))
-    except KeyboardInterrupt:
-        sys.exit(0)
+    os.execv(exe, cmd)  # the viewer replaces this process: stopping it stops the server
 
 
 def main() -> None:
