@@ -60,13 +60,17 @@ def train_command(
     summary = train(cfg, stage, resume=resume, observers=observers, init=init)  # type: ignore[arg-type]
     for st, entry in summary["stages"].items():
         ev = entry.get("eval", {})
-        line = ", ".join(f"{k.split('/', 1)[1]} {v:.3g}" for k, v in ev.items()
+        line = ", ".join(f"{k.replace('eval_sample/', 'sampled ').replace('eval/', '')} {v:.3g}"
+                         for k, v in ev.items()
                          if k in ("eval/ego_ade", "eval/cv_ade", "eval/reward/total",
                                   "eval/rollout/collision_rate", "eval_sample/reward/total"))
         typer.echo(f"{st}: {entry['steps']} steps -> {entry['checkpoint']}"
                    + (f" | held-out {line}" if line else ""))
     typer.echo(f"model: {summary['checkpoint']}")
-    (Path(summary["run_dir"]) / "summary.json").write_text(json.dumps(summary, indent=2))
+    out = Path(summary["run_dir"]) / "summary.json"
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(json.dumps(summary, indent=2))
+    tmp.replace(out)
 
 
 def _with_trace_every(cfg):
