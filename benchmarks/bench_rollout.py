@@ -117,24 +117,6 @@ def build_batches(args: argparse.Namespace, long_cfg: SampleConfig, cfg: SampleC
     return scenes, pick, batch, long_batch, len(ds_long)
 
 
-def capture_prefix(model: MapleModel, batch):
-    """The prefix tokens and mask that ``MapleModel.encode`` feeds the backbone, and the
-    context (a spy on ``encode_prefix``, as in tests/model/test_rollout.py)."""
-    seen = {}
-    orig = model.backbone.encode_prefix
-
-    def spy(x, mask):
-        seen["x"], seen["mask"] = x, mask
-        return orig(x, mask)
-
-    model.backbone.encode_prefix = spy
-    try:
-        ctx = model.encode(batch)
-    finally:
-        del model.backbone.encode_prefix  # back to the class method
-    return ctx, seen["x"], seen["mask"]
-
-
 def verdict(ok: bool) -> str:
     return "PASS" if ok else "MISS"
 
@@ -176,7 +158,8 @@ def main(argv: list[str] | None = None) -> int:
             lambda: rollout(model, long_batch, horizon=TL, policy="greedy", rewards=False),
             args.repeats)
         # 3. cached step vs re-encoding [prefix | agents]
-        ctx, prefix, pmask = capture_prefix(model, batch)
+        ctx = model.encode(batch)
+        prefix, pmask, _ = model.prefix(batch)
         x, mask = ctx.queries, ctx.agent_mask
         cached = model.transition(x, mask, ctx.cache)
         full = model.backbone.full(prefix, pmask, x, mask)

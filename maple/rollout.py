@@ -31,6 +31,7 @@ import torch
 from torch import Tensor
 
 from maple.data.dataset import Batch
+from maple.model.encoder import dyn_from_states
 from maple.rewards import (
     RewardConfig,
     RewardInputs,
@@ -223,8 +224,8 @@ def advance(states: Tensor, traj: Tensor, u: Tensor, step_s: Tensor,
     p1 = pts.gather(-2, ki + 1).squeeze(-2)
     pos = p0 + f * (p1 - p0)
     disp = pos - states[..., :2]
-    dist = disp.norm(dim=-1) if disp.requires_grad is False else (disp.pow(2).sum(-1) + 1e-12
-                                                                  ).sqrt()
+    # exact norm without autograd; with it, an epsilon keeps the gradient finite at zero
+    dist = disp.norm(dim=-1) if not disp.requires_grad else (disp.pow(2).sum(-1) + 1e-12).sqrt()
     small = dist < min_step
     dx = torch.where(small, torch.ones_like(dist), disp[..., 0])
     dy = torch.where(small, torch.zeros_like(dist), disp[..., 1])
@@ -236,7 +237,7 @@ def advance(states: Tensor, traj: Tensor, u: Tensor, step_s: Tensor,
 
 
 def _rep(t: Tensor | None, G: int) -> Tensor | None:
-    return None if t is None or G == 1 else t.repeat_interleave(G, dim=0)
+    return t if t is None or G == 1 else t.repeat_interleave(G, dim=0)
 
 
 def planner_names(num_planners: int) -> list[str]:
@@ -292,7 +293,7 @@ def rollout(
     ctx = model.encode(batch)
     aux = model.aux_heads(ctx)
     cache = model.repeat_cache(ctx.cache, G)
-    rep = lambda t: _rep(t, G) if G > 1 else t  # noqa: E731
+    rep = lambda t: _rep(t, G)  # noqa: E731
     mask = rep(ctx.agent_mask)  # (N, A)
     static = rep(ctx.static)
     x = rep(ctx.queries)
@@ -434,17 +435,13 @@ def rollout(
                                                       nxt[:, Nc:])], 1)
             valid = torch.cat([mask[:, :Nc], lv & mask[:, Nc:]], 1)
         states = nxt * valid[..., None]
-        x = model.agents.feed(z, _dyn(states), static)
+        x = model.agents.feed(z, dyn_from_states(states), static)
 
     st = lambda k, dim=1: torch.stack(rec[k], dim)  # noqa: E731
     states_all = st("states", 2)
     valid_all = st("valid", 2)
     size = rep(batch.size)
-    with torch.no_grad():
-        rc = reward_config or RewardConfig()
-        coll = agent_collisions(states_all, valid_all, size, tol=rc.collision_tol)
-        ttc = agent_ttc(states_all, valid_all, size, horizon=rc.ttc_horizon, step=rc.ttc_step,
-                        tol=rc.collision_tol)
+    empty = torch.zeros(0)
     step_mask = torch.zeros(N, T + 1, dtype=torch.bool, device=dev)
     step_mask[:, :T] = True
     logp_latent = st("logp")
@@ -465,9 +462,17 @@ def rollout(
         motion=st("motion", 2), motion_logits=st("motion_logits", 2),
         motion_mode=st("motion_mode", 2), logp=logp_all, step_mask=step_mask,
         logp_latent=logp_latent, logp_mode=logp_mode, logp_planner=logp_planner,
-        latents=st("latents", 2), collision=coll, ttc=ttc, aux=aux)
-    if rewards and T > 0:
+        latents=st("latents", 2), collision=empty, ttc=empty, aux=aux)
+    if rewards and T > 0:  # the reward terms hold the collisions and TTC: computed once
         trace.rewards = trace_rewards(trace, batch, reward_config)
+        trace.collision, trace.ttc = trace.rewards.collision, trace.rewards.ttc
+    else:
+        rc = reward_config or RewardConfig()
+        with torch.no_grad():
+            trace.collision = agent_collisions(states_all, valid_all, size,
+                                               tol=rc.collision_tol)
+            trace.ttc = agent_ttc(states_all, valid_all, size, horizon=rc.ttc_horizon,
+                                  step=rc.ttc_step, tol=rc.collision_tol)
     return trace
 
 
@@ -476,7 +481,7 @@ def trace_rewards(trace: RolloutTrace, batch: Batch, cfg: RewardConfig | None = 
     """The reward terms (:func:`maple.rewards.compute_rewards`) of a trace's decoded states,
     with the batch's reference routes and map (repeated over the GRPO group); no gradients."""
     G = trace.group_size
-    rep = lambda t: _rep(t, G) if G > 1 else t  # noqa: E731
+    rep = lambda t: _rep(t, G)  # noqa: E731
     with torch.no_grad():
         inp = RewardInputs(
             states=trace.states.detach(), valid=trace.valid, size=trace.size,
@@ -499,9 +504,3 @@ def model_default_planner(batch: Batch, num_planners: int) -> Tensor:
     beh = default_planner(batch.behavior[:, sl], num_planners)
     own = batch.planner[:, sl]
     return torch.where(own >= 0, 1 + own.clamp(min=0) % num_planners, beh)
-
-
-def _dyn(states: Tensor) -> Tensor:
-    from maple.model.encoder import dyn_from_states
-
-    return dyn_from_states(states)

@@ -7,7 +7,6 @@ Every encoder returns tokens ``(B, N, D)`` and a validity mask ``(B, N)``.
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from maple.data.config import SampleConfig
@@ -184,10 +183,5 @@ def dyn_from_states(states: Tensor) -> Tensor:
                         states[..., 3], states[..., 4]], dim=-1)
 
 
-def masked_mean(x: Tensor, mask: Tensor, dim: int) -> Tensor:
-    m = mask.to(x.dtype)
-    return (x * m.unsqueeze(-1)).sum(dim) / m.sum(dim).clamp(min=1).unsqueeze(-1)
-
-
 __all__ = ["AgentEncoder", "CrossAttentionBlock", "MapEncoder", "RasterEncoder",
-           "TextEncoder", "dyn_from_states", "masked_mean", "mlp", "F"]
+           "TextEncoder", "dyn_from_states", "mlp"]

@@ -97,8 +97,9 @@ class MapleModel(nn.Module):
         return self.cfg.num_planners
 
     # ---- context ---------------------------------------------------------------------------
-    def encode(self, batch: Batch) -> Context:
-        """Encodes the prefix once (KV cache) and builds the initial agent tokens."""
+    def prefix(self, batch: Batch) -> tuple[Tensor, Tensor, list[int]]:
+        """The context prefix the backbone encodes: tokens ``(B, L, D)``, mask ``(B, L)`` and
+        the offsets of its parts (text, map, image, det, mapq, route; length 7)."""
         B = batch.batch_size
         dev = batch.agent_mask.device
         seg = self.segment_emb
@@ -118,12 +119,15 @@ class MapleModel(nn.Module):
                  route + seg[5]]
         ones = lambda t: torch.ones(t.shape[:2], dtype=torch.bool, device=dev)  # noqa: E731
         masks = [text_mask, batch.map_mask, ones(img), ones(det), ones(mq), ones(route)]
-        x = torch.cat(parts, 1)
-        mask = torch.cat(masks, 1)
-        h, cache = self.backbone.encode_prefix(x, mask)
         o = [0]
         for p in parts:
             o.append(o[-1] + p.shape[1])
+        return torch.cat(parts, 1), torch.cat(masks, 1), o
+
+    def encode(self, batch: Batch) -> Context:
+        """Encodes the prefix once (KV cache) and builds the initial agent tokens."""
+        x, mask, o = self.prefix(batch)
+        h, cache = self.backbone.encode_prefix(x, mask)
         static = self.agents.static(batch.types, batch.behavior, batch.size, batch.num_reactive)
         q = self.agents.queries(batch.perceived, batch.history, batch.history_valid, static)
         return Context(cache=cache, map_tokens=h[:, o[1]:o[2]], map_mask=batch.map_mask,

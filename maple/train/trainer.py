@@ -27,7 +27,12 @@ from maple.errors import MapleInputError
 from maple.losses import LossConfig
 from maple.model import MapleModel, ModelConfig
 from maple.rewards import RewardConfig
-from maple.train.checkpoint import apply_model_state, load_checkpoint, save_checkpoint
+from maple.train.checkpoint import (
+    apply_model_state,
+    latest_checkpoint,
+    load_checkpoint,
+    save_checkpoint,
+)
 from maple.train.data import DataConfig, batch_stream, build_datasets, eval_batches
 from maple.train.distributed import DistInfo, init_distributed, shutdown
 from maple.train.evaluate import open_loop, rollout_eval
@@ -149,13 +154,11 @@ def evaluate(model, cfg: TrainConfig, held) -> dict[str, float]:
     """Open-loop ADE against constant velocity, and greedy / sampled rollout rewards."""
     if held is None or cfg.eval_limit <= 0:
         return {}
-    bs = cfg.data.eval_batch_size
-    out = open_loop(model, eval_batches(held, bs, cfg.eval_limit))
-    out.update(rollout_eval(model, eval_batches(held, bs, cfg.eval_limit),
-                            reward_config=cfg.reward))
+    batches = list(eval_batches(held, cfg.data.eval_batch_size, cfg.eval_limit))  # built once
+    out = open_loop(model, batches)
+    out.update(rollout_eval(model, batches, reward_config=cfg.reward))
     sc = cfg.stage
-    samp = rollout_eval(model, eval_batches(held, bs, cfg.eval_limit), policy="sample",
-                        group_size=sc.rl_group_size,
+    samp = rollout_eval(model, batches, policy="sample", group_size=sc.rl_group_size,
                         ego_mode="scorer" if "mode" in sc.rl_actions else "command",
                         select_planners="planner" in sc.rl_actions, reward_config=cfg.reward)
     out.update({k.replace("eval/", "eval_sample/"): v for k, v in samp.items()})
@@ -233,8 +236,6 @@ def train(cfg: TrainConfig, stage: Stage = "all", *, resume: bool = False,
 
 def _previous(run: Path, stage: str) -> Path | None:
     """The final checkpoint of the stage before ``stage`` in this run folder, if any."""
-    from maple.train.checkpoint import latest_checkpoint
-
     i = STAGES.index(stage)
     for prev in reversed(STAGES[:i]):
         p = latest_checkpoint(run / prev)

@@ -37,28 +37,10 @@ def test_cached_step_equals_full_sequence(model, tiny_batch):
     with torch.no_grad():
         ctx = model.encode(tiny_batch)
         cached = model.transition(ctx.queries, ctx.agent_mask, ctx.cache)
-        # rebuild the prefix the way encode does, through a second cache-free path
-        prefix, pmask = _prefix(model, tiny_batch)
+        prefix, pmask, _ = model.prefix(tiny_batch)
         full = model.backbone.full(prefix, pmask, ctx.queries, ctx.agent_mask)
     m = ctx.agent_mask
     assert torch.allclose(cached[m], full[m], atol=1e-5)
-
-
-def _prefix(model, batch):
-    """The prefix tokens and mask as MapleModel.encode builds them (captured by a hook)."""
-    seen = {}
-    orig = model.backbone.encode_prefix
-
-    def spy(x, mask):
-        seen["x"], seen["mask"] = x, mask
-        return orig(x, mask)
-
-    model.backbone.encode_prefix = spy
-    try:
-        model.encode(batch)
-    finally:
-        model.backbone.encode_prefix = orig
-    return seen["x"], seen["mask"]
 
 
 def test_horizon_one_equals_single_step_path(model, tiny_batch):
@@ -111,7 +93,7 @@ def test_groups_share_the_prefix_and_sampling_differs(model, tiny_batch):
     ss = s.states.view(B, G, *s.states.shape[1:])
     assert not torch.allclose(ss[:, 0, 0, 1:], ss[:, 1, 0, 1:])  # the ego's samples differ
     assert torch.isfinite(s.logp).all() and (s.logp[:, : s.horizon] != 0).all()
-    assert (s.logp[:, s.horizon] == s.logp_planner * 0).all()
+    assert (s.logp[:, s.horizon] == 0).all()  # frame T's actions are not executed
     assert s.selector_logits.shape == (B * G, tiny_batch.num_reactive, model.num_planners)
 
 

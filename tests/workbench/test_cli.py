@@ -49,7 +49,7 @@ def test_train_log_rerun_writes_a_recording_with_every_rollout_step(tmp_path):
     tr = data.traces[0]
     assert tr.num_frames == 5 and tr.positions.shape[1] == 5  # T = 4 -> 5 rollout frames
     assert data.maps and data.has_blueprint
-    assert any(k.startswith("loss/sft") or "sft" in k for k in data.losses) or data.metrics
+    assert "sft" in data.losses and "opt/lr" in data.metrics  # the stage's loss, logged
 
 
 @pytest.mark.slow
