@@ -1,4 +1,4 @@
-"""The `maple-workbench` command line: Rerun recordings (record, open) and, later, the viser app.
+"""The `maple-workbench` command line: Rerun recordings (record, open) and the viser app (serve).
 
 Only this module prints (the library modules log).
 """
@@ -141,7 +141,7 @@ def record(
         for i, text in enumerate(setups):
             kw = parse_setup(text, model.num_planners)
             k = kw.pop("planner")
-            po = None if k is None else torch.full((1, batch.num_reactive), k + 1)
+            po = None if k is None else torch.full((1, batch.num_reactive), k)
             with torch.no_grad():
                 tr = rollout(model, batch, planner_override=po, generator=gen, **kw)
             name = "".join(c if c.isalnum() else "_" for c in text) or f"setup{i}"
@@ -186,6 +186,78 @@ def open_(
                f"{grpc}%2Fproxy (Ctrl-C stops)", err=False)
     sys.stdout.flush()
     os.execv(exe, cmd)  # the viewer replaces this process: stopping it stops the server
+
+
+@app.command("serve")
+def serve(
+    checkpoint: Annotated[list[Path] | None, typer.Option(
+        help="A trained model checkpoint (model.json of a run, or the run folder); repeat to "
+             "compare checkpoints. None: an untrained model (the page says so).")] = None,
+    scenes: Annotated[Path, typer.Option(
+        help="Scene browser folder (generated or imported scenes; edited scenes are saved "
+             "here).")] = Path("out/scenes"),
+    recording: Annotated[Path | None, typer.Option(
+        help="A .rrd recording to offer for replay first.")] = None,
+    recordings: Annotated[Path, typer.Option(
+        help="Recordings folder (the picker's choices; comparisons are exported here).")
+    ] = Path("out/recordings"),
+    scene: Annotated[str | None, typer.Option(
+        help="The first scene: a file or TYPE@SEED (default: the first file in --scenes, "
+             "else a generated one).")] = None,
+    host: Annotated[str, typer.Option(help="Address to bind (127.0.0.1: this machine only).")
+                    ] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="HTTP port.")] = 8080,
+    threads: Annotated[int | None, typer.Option(help="torch CPU threads (default: torch's).")
+                       ] = None,
+) -> None:
+    """Serve the workbench web app: edit a scene's agents, rerun the latent rollout and compare
+    planner setups side by side; Ctrl-C stops."""
+    import time
+
+    import torch
+
+    from workbench.app import WorkbenchApp, is_loopback
+    from workbench.recordings import list_entities
+    from workbench.session import default_model, load_checkpoint
+
+    if not 1 <= port <= 65535:
+        raise MapleInputError(f"port must be 1..65535, got {port}", field="--port")
+    if threads is not None:
+        torch.set_num_threads(max(1, threads))
+    if recording is not None:
+        list_entities(recording)  # a clear error for a missing or corrupted file
+    models = {}
+    for path in checkpoint or []:
+        lm = load_checkpoint(path)
+        name, n = lm.name, 2
+        while name in models:
+            name, n = f"{lm.name}-{n}", n + 1
+        lm.name = name
+        models[name] = lm
+    if not models:
+        lm = default_model()
+        models[lm.name] = lm
+        typer.echo("no --checkpoint: serving an untrained model (random weights)", err=True)
+    first = _load_scene(scene) if scene else None
+    if not is_loopback(host):
+        typer.echo(f"warning: binding {host}: the workbench is reachable from other machines",
+                   err=True)
+    try:
+        wb = WorkbenchApp(models, scenes_dir=scenes, recordings_dir=recordings,
+                          recording=recording, scene=first, host=host, port=port)
+    except OSError as err:
+        raise MapleInputError(f"cannot serve on {host}:{port}: {err.strerror or err}",
+                              field="--port") from None
+    typer.echo(f"MAPLE workbench at {wb.url}  (models: {', '.join(models)}; scenes: "
+               f"{scenes}; Ctrl-C stops)")
+    sys.stdout.flush()
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        typer.echo("stopping")
+    finally:
+        wb.stop()
 
 
 def main() -> None:

@@ -118,7 +118,8 @@ class SetBehavior:
 
 @dataclass(frozen=True)
 class SetPlanner:
-    """Set agent ``agent_id``'s planner override: a pool id >= 1, or -1 (from its behavior)."""
+    """Set agent ``agent_id``'s planner override: a pool id >= 1 (behaviour planner K, stored
+    in the scene as index K - 1), or -1 (from its behavior)."""
 
     agent_id: str
     planner: int
@@ -391,7 +392,7 @@ def _attribute(scene: Scene, e: Edit) -> tuple[AgentTracks, str | None]:
         raise _fail(aid, "planner", f"must be an integer, got {e.planner!r}") from None
     if planner != -1 and not 1 <= planner <= np.iinfo(np.int16).max:
         raise _fail(aid, "planner", f"must be -1 (by behavior) or a pool id >= 1, got {planner}")
-    ag.planner[i] = planner
+    ag.planner[i] = planner - 1 if planner > 0 else -1  # the scene stores an index from 0
     return ag, None
 
 

@@ -82,6 +82,7 @@ class TraceData:
     rewards: dict[str, np.ndarray]
     step_rewards: dict[str, np.ndarray]
     collisions: list[Collision]
+    size: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
@@ -239,6 +240,7 @@ def _decode_trace(tables: dict, meta_ent: str, row: int) -> TraceData:
     yaw = np.full((G, R, A), np.nan)
     ttc = np.full((G, R, A), np.nan)
     min_ttc = np.full((G, R), np.nan)
+    size = np.full((A, 2), np.nan)
     for q in range(G):
         tab = tables.get(f"{world}/group_{q}/agents")
         for i in _rows(tab, trace=key) if tab else []:
@@ -250,6 +252,9 @@ def _decode_trace(tables: dict, meta_ent: str, row: int) -> TraceData:
             quat = np.asarray(tab["Boxes3D:quaternions"][i], dtype=np.float64)
             pos[q, d, slot] = c[:, :2]
             yaw[q, d, slot] = 2 * np.arctan2(quat[:, 2], quat[:, 3])
+            half = tab.get("Boxes3D:half_sizes")
+            if half is not None and half[i] is not None:
+                size[slot] = 2 * np.asarray(half[i], dtype=np.float64).reshape(-1, 3)[:, :2]
         for ent, out in ((f"plots/ttc/{key}/group_{q}", ttc[q]),
                          (f"plots/ttc_min/{key}/group_{q}", min_ttc[q])):
             tab = tables.get(ent)
@@ -306,7 +311,7 @@ def _decode_trace(tables: dict, meta_ent: str, row: int) -> TraceData:
         mask=np.asarray(meta["mask"], dtype=bool), planner_names=names,
         dt=float(_one(meta["dt"])), rollout_step=np.arange(R), sim_time=sim, positions=pos,
         yaw=yaw, planner=planner, planner_name=pname, ttc=ttc, min_ttc=min_ttc,
-        rewards=rewards, step_rewards=step_rewards, collisions=collisions)
+        rewards=rewards, step_rewards=step_rewards, collisions=collisions, size=size)
 
 
 def _series(tables: dict, root: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:

@@ -189,3 +189,147 @@ def comparison_series(traces: Mapping[str, Any], sample: int = 0, member: int = 
         else:
             out["reward_step"][name] = np.zeros(0)
     return out
+
+
+# ------------------------------------------------------------------------------------------
+# trajectories and the comparison as text
+
+PLANNER_PALETTE = np.array([
+    [230, 60, 60], [31, 119, 180], [255, 127, 14], [44, 160, 44], [148, 103, 189],
+    [140, 86, 75], [227, 119, 194], [188, 189, 34], [23, 190, 207], [127, 127, 127],
+], dtype=np.uint8)
+"""Colour of pool id p (0 = the ego planner) is ``PLANNER_PALETTE[p % 10]``."""
+LOG_COLOR = np.array([60, 60, 60], dtype=np.uint8)
+"""Colour of a controlled agent's plan when no planner drives it (the expert's logged track)."""
+
+
+def _segments(strips: list[np.ndarray], colors: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Line strips (each (n_i, 3)) with one colour each -> segments (N, 2, 3) float32 and
+    per-endpoint colours (N, 2, 3) uint8."""
+    segs, cols = [], []
+    for p, c in zip(strips, colors, strict=True):
+        if len(p) < 2:
+            continue
+        segs.append(np.stack([p[:-1], p[1:]], 1))
+        cols.append(np.broadcast_to(np.asarray(c, np.uint8), (len(p) - 1, 2, 3)))
+    if not segs:
+        return np.zeros((0, 2, 3), np.float32), np.zeros((0, 2, 3), np.uint8)
+    return (np.concatenate(segs).astype(np.float32),
+            np.ascontiguousarray(np.concatenate(cols), dtype=np.uint8))
+
+
+def strips_to_segments(strips: list[np.ndarray], color: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Map line strips of one colour -> (segments (N, 2, 3), colours (N, 2, 3))."""
+    return _segments(list(strips), [np.asarray(color, np.uint8)] * len(strips))
+
+
+def trajectory_segments(view: SampleView, step: int, member: int = 0, z: float = 0.05
+                        ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Drawable trajectories at rollout frame ``step`` (clipped) of group member ``member``:
+
+    ``plans``: each valid controlled agent's decoded plan at that frame, from its box centre,
+    coloured by its planner (:data:`PLANNER_PALETTE`; :data:`LOG_COLOR` without one);
+    ``motion``: each valid background agent's followed motion mode (grey);
+    ``driven``: every valid agent's path over frames 0..step in its role colour.
+    Each is ``(segments (N, 2, 3) float32, colours (N, 2, 3) uint8)`` at height ``z``.
+    """
+    d = int(np.clip(step, 0, view.num_frames - 1))
+    ok = view.mask & view.valid[member, d]
+    nc = view.num_controlled
+    plans, pc, motion = [], [], []
+    for a in np.flatnonzero(ok):
+        start = view.positions[member, d, a][None]
+        if a < nc:
+            plans.append(_xyz(np.concatenate([start, view.plans[member, d, a]]), z))
+            p = int(view.planner[member, a])
+            pc.append(PLANNER_PALETTE[p % len(PLANNER_PALETTE)] if p >= 0 else LOG_COLOR)
+        else:
+            motion.append(_xyz(np.concatenate([start, view.background[member, d, a]]), z))
+    driven, dc = [], []
+    for a in np.flatnonzero(view.mask):
+        seen = view.valid[member, : d + 1, a]
+        if seen.sum() >= 2:
+            driven.append(_xyz(view.positions[member, : d + 1, a][seen], z))
+            dc.append(ROLE_COLORS[view.roles[a]])
+    return {"plans": _segments(plans, pc),
+            "motion": _segments(motion, [np.array([170, 170, 170], np.uint8)] * len(motion)),
+            "driven": _segments(driven, dc)}
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "n/a"
+        if math.isinf(v):
+            return "none"
+        return f"{v:.2f}"
+    return str(v)
+
+
+TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("setup", "setup"), ("collisions", "collisions"), ("ego_collision", "ego hit"),
+    ("min_ttc", "min TTC (s)"), ("progress", "progress (m)"),
+    ("reward/global", "global"), ("reward/vehicle", "vehicle"),
+    ("reward/diversity", "diversity"), ("reward/total", "total"),
+    ("planners_used", "planners"),
+)
+
+
+def table_markdown(rows: list[dict[str, Any]]) -> str:
+    """The rows of :func:`comparison_table` as a markdown table (:data:`TABLE_COLUMNS`)."""
+    head = "| " + " | ".join(t for _, t in TABLE_COLUMNS) + " |"
+    rule = "|" + "|".join("---" for _ in TABLE_COLUMNS) + "|"
+    body = ["| " + " | ".join(_fmt(r.get(k, math.nan)) for k, _ in TABLE_COLUMNS) + " |"
+            for r in rows]
+    return "\n".join([head, rule, *body])
+
+
+# ------------------------------------------------------------------------------------------
+# the part of the map on screen
+
+
+def focus_box(scene: Scene, t: int, steps: int, margin: float = 50.0
+              ) -> tuple[float, float, float, float]:
+    """``(x0, y0, x1, y1)``: the ego's logged path over scene steps ``t .. t + steps`` (its
+    valid poses) widened by ``margin`` metres on every side. The side-by-side copies and the
+    camera frame this box (a long highway map would otherwise shrink the agents to dots)."""
+    ag = scene.agents
+    e = scene.ego_index
+    s1 = int(np.clip(t + steps, 0, scene.num_steps - 1))
+    s0 = int(np.clip(t, 0, s1))
+    ok = ag.valid[e, s0: s1 + 1]
+    pts = ag.states[e, s0: s1 + 1, :2][ok]
+    if not len(pts):
+        x0, y0, x1, y1 = scene.map.bounds()
+        return float(x0), float(y0), float(x1), float(y1)
+    lo, hi = pts.min(0) - margin, pts.max(0) + margin
+    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+
+def clip_strips(strips: list[np.ndarray], box: tuple[float, float, float, float]
+                ) -> list[np.ndarray]:
+    """The pieces of line strips ((n, 2) or (n, 3)) whose points lie inside ``box``
+    (``(x0, y0, x1, y1)``): a strip leaving the box is cut there (pieces of one point are
+    dropped; a segment crossing the box with both ends outside is dropped too)."""
+    x0, y0, x1, y1 = box
+    out = []
+    for p in strips:
+        p = np.asarray(p)
+        inside = (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)
+        if inside.all():
+            out.append(p)
+            continue
+        edges = np.flatnonzero(np.diff(np.r_[0, inside.astype(np.int8), 0]))
+        for a, b in zip(edges[::2], edges[1::2], strict=True):
+            if b - a >= 2:
+                out.append(p[a:b])
+    return out
+
+
+def box_extent(box: tuple[float, float, float, float], margin: float = 15.0) -> float:
+    """Spacing of the side-by-side copies for a :func:`focus_box`: its larger side plus
+    ``margin``."""
+    x0, y0, x1, y1 = box
+    return float(max(x1 - x0, y1 - y0) + margin)

@@ -62,7 +62,7 @@ def test_set_speed_constant_and_scale(scene):
     (SetType("a1", AgentType.TRUCK), "types", AgentType.TRUCK),
     (SetRole("a1", Role.BACKGROUND), "role", Role.BACKGROUND),
     (SetBehavior("a1", Behavior.AGGRESSIVE), "behavior", Behavior.AGGRESSIVE),
-    (SetPlanner("a1", 2), "planner", 2),
+    (SetPlanner("a1", 2), "planner", 1),  # pool id 2 = behaviour planner index 1
 ])
 def test_attribute_edits(scene, edit, column, value):
     out = apply_edit(scene, edit)

@@ -1,0 +1,255 @@
+"""The viser app, really served on 127.0.0.1 and driven by headless Chromium (Debian's
+``chromium`` package through Playwright's ``executable_path``; no browser download)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from maple.errors import MapleInputError
+from maple.scene.io import load_scene, save_scene
+from tests.model.conftest import TINY_DATA, tiny_model
+from workbench.app import WorkbenchApp, is_loopback, list_files
+from workbench.session import LoadedModel
+
+ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts" / "workbench"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync", "--disable-quic"]
+
+
+def chromium_path() -> str | None:
+    return shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.fixture(scope="module")
+def models():
+    return {"tiny": LoadedModel("tiny", tiny_model().eval(), TINY_DATA, False, "test")}
+
+
+@pytest.fixture()
+def app(tmp_path, models, wb_scenes):
+    scenes = tmp_path / "scenes"
+    scenes.mkdir()
+    save_scene(wb_scenes[0], scenes / "first.json.gz")
+    save_scene(wb_scenes[1], scenes / "second.json")
+    wb = WorkbenchApp(models, scenes_dir=scenes, recordings_dir=tmp_path / "recs", port=0)
+    yield wb
+    wb.stop()
+
+
+def wait_until(cond, timeout: float = 30.0, what: str = "condition"):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        got = cond()
+        if got:
+            return got
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_serves_http_200_on_loopback(app):
+    assert app.host == "127.0.0.1" and app.warning is None
+    with urllib.request.urlopen(app.url, timeout=10) as r:
+        assert r.status == 200
+        assert b"<html" in r.read().lower()
+
+
+def test_wide_bind_warns(models, tmp_path, wb_scenes):
+    assert is_loopback("127.0.0.1") and is_loopback("localhost") and not is_loopback("0.0.0.0")
+    wb = WorkbenchApp(models, scenes_dir=tmp_path / "s", recordings_dir=tmp_path / "r",
+                      scene=wb_scenes[0], host="0.0.0.0", port=0)
+    try:
+        assert wb.warning and "other machines" in wb.warning
+    finally:
+        wb.stop()
+
+
+def test_list_files_stays_in_folder(tmp_path):
+    (tmp_path / "a.json").write_text("{}")
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "b.json.gz").write_bytes(b"")
+    (tmp_path / "c.txt").write_text("")
+    assert list_files(tmp_path, (".json", ".json.gz")) == ["a.json", "sub/b.json.gz"]
+
+
+@pytest.fixture(scope="module")
+def browser():
+    exe = chromium_path()
+    if exe is None:
+        if os.environ.get("CI"):
+            pytest.fail("chromium is not installed: .ci/run installs Debian's chromium package")
+        pytest.skip("Debian's chromium package is not installed (apt-get install chromium)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS, headless=True)
+        yield b
+        b.close()
+
+
+def open_page(browser, app, n: int):
+    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+    page = ctx.new_page()
+    page.goto(app.url)
+    views = app.wait_for_clients(n, timeout=90)
+    view = next(v for v in views if v.client.client_id == max(app.clients))
+    page.get_by_text("Ready:").wait_for(timeout=60_000)
+    return page, view
+
+
+def pick(page, label: str, option: str) -> None:
+    """Choose ``option`` in the viser dropdown labelled ``label``."""
+    page.get_by_label(label, exact=True).click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
+def text_box(page, label: str):
+    """The input of viser's text field ``label`` (its label's ``for`` names no element, so it
+    is found through the row holding both)."""
+    return page.locator(f"xpath=//label[normalize-space()='{label}']"
+                        "/ancestor::div[.//input][1]//input").first
+
+
+def set_number(page, label: str, value: str) -> None:
+    box = page.get_by_label(label, exact=True)
+    box.fill(value)
+    box.press("Tab")
+
+
+@pytest.mark.slow
+def test_browser_edit_rerun_compare(browser, app):
+    """Loads the page, selects an agent, applies an edit, sees the rollout rerun and the
+    comparison table change; an invalid edit is refused in the page; a screenshot is kept."""
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    page, view = open_page(browser, app, 1)
+    assert "untrained model" in page.content()
+    page.get_by_role("tab", name="Compare").click()
+    table = page.locator("table").first
+    table.wait_for(timeout=30_000)
+    before = table.inner_text()
+    assert "default" in before and "selector" in before
+    draws = view.draws
+
+    trace = view.traces["default"]
+    aid = trace.agent_ids[0][1]  # the nearest reactive agent
+    page.get_by_role("tab", name="Edit").click()
+    pick(page, "Agent", aid)
+    wait_until(lambda: view.selected == aid, what="the selection")
+    page.get_by_text(f"{aid}").first.wait_for()
+    i = view.session.scene.agents.ids.index(aid)
+    old_len = float(view.session.scene.agents.length[i])
+    set_number(page, "length (m)", f"{old_len + 3.0:.1f}")
+    set_number(page, "width (m)", "2.8")
+    wait_until(lambda: abs(float(view.f_length.value) - (old_len + 3.0)) < 0.06,
+               what="the length field to reach the server")
+    page.get_by_role("button", name="Apply edits").click()
+    wait_until(lambda: len(view.session.history.edits) == 1 and view.draws > draws,
+               what="the edit and its rerun")
+    assert view.session.scene.agents.length[i] == pytest.approx(old_len + 3.0, abs=0.06)
+    page.get_by_role("tab", name="Compare").click()
+    page.get_by_text("edits: 1;").first.wait_for(timeout=30_000)
+    after = table.inner_text()
+    assert after != before
+    page.screenshot(path=str(ARTIFACTS / "edit-compare.png"), full_page=True)
+
+    # an invalid edit: a message in the page, nothing applied, the server keeps serving
+    page.get_by_role("tab", name="Edit").click()
+    set_number(page, "width (m)", "-1")
+    wait_until(lambda: float(view.f_width.value) < 0, what="the width field")
+    page.get_by_role("button", name="Apply edits").click()
+    page.get_by_text("Not applied").first.wait_for(timeout=30_000)
+    assert f"agents[{aid}].width" in page.content()
+    assert len(view.session.history.edits) == 1
+    page.screenshot(path=str(ARTIFACTS / "invalid-edit.png"))
+
+    # undo goes back to the original rollout
+    page.get_by_role("button", name="Undo").click()
+    wait_until(lambda: not view.session.history.edits, what="the undo")
+    page.get_by_role("tab", name="Compare").click()
+    page.get_by_text("edits: 0;").first.wait_for(timeout=30_000)
+    with urllib.request.urlopen(app.url, timeout=10) as r:
+        assert r.status == 200
+
+
+@pytest.mark.slow
+def test_two_clients_edit_independently(browser, app):
+    page1, v1 = open_page(browser, app, 1)
+    page2, v2 = open_page(browser, app, 2)
+    assert v1 is not v2 and v1.session is not v2.session
+    aid = v1.traces["default"].agent_ids[0][1]
+    page1.get_by_role("tab", name="Edit").click()
+    pick(page1, "Agent", aid)
+    wait_until(lambda: v1.selected == aid, what="the selection")
+    page1.get_by_role("button", name="Delete agent").click()
+    wait_until(lambda: aid not in v1.session.scene.agents.ids, what="the delete")
+    page1.get_by_role("tab", name="Compare").click()
+    page1.get_by_text("edits: 1;").first.wait_for(timeout=30_000)
+    # the other tab still has the agent, no edit, and its own table
+    assert aid in v2.session.scene.agents.ids and not v2.session.history.edits
+    page2.get_by_role("tab", name="Compare").click()
+    page2.get_by_text("edits: 0;").first.wait_for(timeout=30_000)
+    assert page2.get_by_text("edits: 1;").count() == 0
+    # scene browser in tab 2: loading another scene leaves tab 1's scene alone
+    page2.get_by_role("tab", name="Scene").click()
+    pick(page2, "Scene file", "second.json")
+    page2.get_by_role("button", name="Load scene").click()
+    wait_until(lambda: v2.session.scene.meta.scene_id != v1.session.scene.meta.scene_id,
+               what="the second scene")
+    assert len(v1.session.history.edits) == 1
+
+
+@pytest.mark.slow
+def test_save_export_and_replay(browser, app, tmp_path):
+    page, view = open_page(browser, app, 1)
+    page.get_by_role("tab", name="Edit").click()
+    # a name leaving the scenes folder is refused in the page
+    box = text_box(page, "Save as")
+    box.fill("../escape.json")
+    box.press("Tab")
+    wait_until(lambda: view.save_name.value == "../escape.json", what="the name")
+    page.get_by_role("button", name="Save scene JSON").click()
+    page.get_by_text("outside the directory").first.wait_for(timeout=30_000)
+    assert not (tmp_path / "escape.json").exists()
+    box.fill("mine.json")
+    box.press("Tab")
+    wait_until(lambda: view.save_name.value == "mine.json", what="the name")
+    page.get_by_role("button", name="Save scene JSON").click()
+    wait_until(lambda: (app.scenes_dir / "mine.json").exists(), what="the saved scene")
+    assert load_scene(app.scenes_dir / "mine.json").meta.scene_id == \
+        view.session.scene.meta.scene_id
+
+    page.get_by_role("tab", name="Recordings").click()
+    with page.expect_download() as dl:  # the browser gets a copy too
+        page.get_by_role("button", name="Export comparison (.rrd)").click()
+    assert dl.value.suggested_filename == "comparison.rrd"
+    out = app.recordings_dir / "comparison.rrd"
+    wait_until(out.exists, what="the exported recording")
+    from workbench.recordings import read_recording
+
+    rec = read_recording(out)
+    assert sorted(t.prefix for t in rec.traces) == ["default", "selector"]
+    # replay it in the same view
+    pick(page, "Recording", "comparison.rrd")
+    page.get_by_role("button", name="Open recording").click()
+    page.get_by_text("Replaying").first.wait_for(timeout=30_000)
+    assert view.replay is not None
+    page.get_by_role("button", name="Back to live scene").click()
+    wait_until(lambda: view.replay is None, what="live mode")
+
+
+def test_bad_recording_path_refused(app, models):
+    from workbench.session import Session
+
+    view = type("V", (), {})()  # only the path check: no client needed
+    view.app = app
+    from workbench.app import ClientView
+
+    with pytest.raises(MapleInputError, match="outside"):
+        ClientView._recording_path(view, "../../etc/passwd.rrd")
+    assert Session(models, app.first_scene).run()
