@@ -240,6 +240,18 @@ def _rep(t: Tensor | None, G: int) -> Tensor | None:
     return t if t is None or G == 1 else t.repeat_interleave(G, dim=0)
 
 
+def _row_flags(flag: bool | Tensor, N: int, G: int, dev: torch.device) -> Tensor:
+    """A per-row bool (N,) from a bool, a (G,) per-group-member or a (N,) per-row tensor."""
+    if not torch.is_tensor(flag):
+        return torch.full((N,), bool(flag), dtype=torch.bool, device=dev)
+    f = flag.to(device=dev, dtype=torch.bool).reshape(-1)
+    if f.shape[0] == N:
+        return f
+    if f.shape[0] == G:
+        return f.repeat(N // G)
+    raise ValueError(f"per-row flags: expected {G} or {N} values, got {f.shape[0]}")
+
+
 def planner_names(num_planners: int) -> list[str]:
     return ["ego"] + [f"planner_{i}" for i in range(1, num_planners + 1)]
 
@@ -256,9 +268,9 @@ def rollout(
     group_size: int = 1,
     policy: Policy = "greedy",
     background: Background = "motion",
-    ego_mode: EgoMode = "command",
+    ego_mode: EgoMode | Tensor = "command",
     planner_override: Tensor | None = None,
-    select_planners: bool = False,
+    select_planners: bool | Tensor = False,
     rewards: bool = True,
     reward_config=None,
     generator: torch.Generator | None = None,
@@ -275,7 +287,9 @@ def rollout(
     scorer (``"scorer"``: argmax when greedy, drawn when sampling). ``planner_override`` (B, N_R)
     or (B * G, N_R) pool ids 1..N_P for the reactive slots (-1: keep the default);
     ``select_planners``: draw each reactive agent's planner from the RL selector head (sampling)
-    or take its argmax (otherwise). ``rewards``: compute the reward terms
+    or take its argmax (otherwise). ``ego_mode`` and ``select_planners`` may also be bool
+    tensors, (G,) per group member or (B * G,) per row (``ego_mode`` True: the scorer), so
+    that setups differing only in these run as one batched rollout. ``rewards``: compute the reward terms
     (:mod:`maple.rewards`) with ``reward_config``. ``replay``: a previous trace of the same
     batch and group size whose actions (latents, ego modes, planner choices, motion modes) are
     taken again instead of drawn, so that their log-probabilities are re-evaluated under the
@@ -317,7 +331,10 @@ def rollout(
     planner[:, 1:] = torch.where(mask[:, 1:Nc], rep(model_default_planner(batch, NP)), -1)
     selector_logits = None
     logp_planner = torch.zeros(N, device=dev)
-    pending_select = select_planners
+    sel_rows = _row_flags(select_planners, N, G, dev)
+    scorer_rows = _row_flags(ego_mode if torch.is_tensor(ego_mode) else ego_mode == "scorer",
+                             N, G, dev)
+    pending_select = bool(sel_rows.any())
     if planner_override is not None:
         po = planner_override.to(dev)
         po = po if po.shape[0] == N else _rep(po, G)
@@ -332,6 +349,7 @@ def rollout(
     valid = mask.clone()
     latent = {"teacher": "posterior", "greedy": "prior_mean", "sample": "prior_sample"}[policy]
     ar = torch.arange(N, device=dev)
+    pending_scorer = bool(scorer_rows.any())
     for d in range(T + 1):
         z = model.transition(x, mask, cache)  # (N, A, D)
         if pending_select:
@@ -343,9 +361,11 @@ def rollout(
                 choice = dist.sample()
             else:
                 choice = selector_logits.argmax(-1)
-            lp = dist.log_prob(choice) * mask[:, 1:Nc]
+            lp = dist.log_prob(choice) * (mask[:, 1:Nc] & sel_rows[:, None])
             logp_planner = lp.sum(-1)
-            planner[:, 1:] = torch.where(mask[:, 1:Nc], choice + 1, -1)
+            planner[:, 1:] = torch.where(sel_rows[:, None],
+                                         torch.where(mask[:, 1:Nc], choice + 1, -1),
+                                         planner[:, 1:])
             pending_select = False
         pose = states[..., :3]
         # constant-velocity anchor of every agent in its own frame: (N, A, W, 2)
@@ -366,16 +386,16 @@ def rollout(
         mlog = model.mode_scorer(z[:, 0])  # (N, K)
         logp = eo.logp_z if policy == "sample" else torch.zeros(N, device=dev)
         logp_mode = torch.zeros(N, device=dev)
-        if ego_mode == "scorer":
+        mode = (commands[:, d] - 1).clamp(0, cfg.ego_modes - 1)
+        if pending_scorer:
             mdist = torch.distributions.Categorical(logits=mlog)
             if replay is not None:
-                mode = replay.ego_mode[:, d]
+                drawn = replay.ego_mode[:, d]
             else:
-                mode = mdist.sample() if policy == "sample" else mlog.argmax(-1)
+                drawn = mdist.sample() if policy == "sample" else mlog.argmax(-1)
+            mode = torch.where(scorer_rows, drawn, mode)
             if policy == "sample":
-                logp_mode = mdist.log_prob(mode)
-        else:
-            mode = (commands[:, d] - 1).clamp(0, cfg.ego_modes - 1)
+                logp_mode = mdist.log_prob(mode) * scorer_rows
         ego_plan = ego_all[ar, mode]  # (N, W, 2)
         # reactive planners
         if NR > 0:

@@ -31,7 +31,7 @@ from maple.scene.types import YAW, AgentType, Behavior, Role, Scene
 from workbench import edits as E
 from workbench import views
 from workbench.edits import SCENE_SUFFIXES, safe_path, save_scene_json
-from workbench.rerun_log import ROLE_COLORS, ROLES, sample_view
+from workbench.rerun_log import BOX_HEIGHT, ROLE_COLORS, ROLES, sample_view
 from workbench.session import (
     BACKGROUND_CHOICES,
     EGO_CHOICES,
@@ -52,6 +52,11 @@ MAP_STYLE = {"centerlines": ((200, 200, 200), 0.08), "boundaries": ((120, 120, 1
              "road_edges": ((60, 60, 60), 0.2), "crosswalks": ((240, 200, 60), 0.15),
              "stop_lines": ((230, 40, 40), 0.3)}
 PLAY_INTERVAL_S = 0.5
+UNIT_BOX_VERTICES = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5)
+                              for z in (-0.5, 0.5)], dtype=np.float32)
+UNIT_BOX_FACES = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                           [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]],
+                          dtype=np.uint32)
 
 
 def is_loopback(host: str) -> bool:
@@ -180,12 +185,16 @@ class ClientView:
         self.running = True
         self.drawn = threading.Event()
         self.latencies_ms: list[float] = []
+        self.rerun_done = threading.Condition()  # notified after every rerun (benchmarks)
+        self.timing: dict[str, float] = {}  # the last rerun's parts
         self.draws = 0
         self.traces: dict[str, Any] = {}
         self.views: dict[str, Any] = {}
         self.offsets = np.zeros((1, 2))
-        self.boxes: dict[tuple[int, int], Any] = {}
+        self.box_handles: dict[int, Any] = {}  # copy k -> its batched boxes
+        self.box_sets: dict[int, tuple] = {}  # copy k -> (ids, centres, yaws, sizes) drawn
         self.labels: dict[tuple[int, int], Any] = {}
+        self.label_text: dict[tuple[int, int], str | None] = {}
         self.setup_labels: list[Any] = []
         self.map_key: tuple | None = None
         self.selected: str | None = None
@@ -227,7 +236,9 @@ class ClientView:
                 t0, self.pending = self.pending, None
             try:
                 self.rerun()
-                self.latencies_ms.append(1000 * (time.perf_counter() - t0))
+                with self.rerun_done:
+                    self.latencies_ms.append(1000 * (time.perf_counter() - t0))
+                    self.rerun_done.notify_all()
                 self.drawn.set()
             except MapleError as err:
                 self.error(str(err))
@@ -381,7 +392,7 @@ class ClientView:
         cx = (x0 + x1) / 2 + off[:, 0].mean()
         cy = (y0 + y1) / 2 + off[:, 1].mean()
         span = max(x1 - x0, y1 - y0) + float(np.ptp(off[:, 0]) + np.ptp(off[:, 1]))
-        h = max(60.0, 0.9 * span)
+        h = max(50.0, 0.62 * span)
         cam = self.client.camera
         cam.up_direction = (0.0, 0.0, 1.0)
         cam.position = (cx, cy - 1e-3 * h, h)  # straight down (a hair off the orbit pole)
@@ -694,7 +705,8 @@ class ClientView:
             self.gizmo = self.client.scene.add_transform_controls(
                 "/gizmo", scale=4.0, active_axes=(True, True, False), disable_sliders=True,
                 depth_test=False)
-            self.gizmo.on_drag_end(self.guarded(self._gizmo_moved))
+            self.gizmo.on_update(lambda ev: self.guarded(self._gizmo_moved)()
+                                 if ev.phase == "end" else None)
         self.gizmo.position = (x, y, 0.8)
         self.gizmo.wxyz = _quat(yaw)
         self.gizmo.visible = visible and self.replay is None
@@ -731,7 +743,9 @@ class ClientView:
 
     def rerun(self) -> None:
         """Roll out the current state under every setup and redraw everything."""
+        t0 = time.perf_counter()
         traces = self.session.run()
+        t1 = time.perf_counter()
         with self.lock:
             if self.replay is not None:
                 return
@@ -749,6 +763,8 @@ class ClientView:
                 self._draw_frame_locked()
                 self._draw_table()
             self.draws += 1
+            self.timing = {"rollout_ms": 1000 * (t1 - t0),
+                           "draw_ms": 1000 * (time.perf_counter() - t1)}
             if self.status.content == "Starting...":
                 self.status.content = "Ready: click an agent, edit it in the Edit tab."
         self.client.flush()
@@ -796,17 +812,15 @@ class ClientView:
         for k, v in enumerate(self.views.values()):
             off = np.r_[self.offsets[k], 0.0]
             boxes = views.agent_boxes(v, d)
+            rgb = boxes["rgb"].copy()
+            rgb[boxes["collision"]] = (255, 0, 255)
+            rgb[[i == self.selected for i in boxes["ids"]]] = (255, 200, 0)
+            centers = boxes["centers"] + off.astype(np.float32)
+            self._boxes(k, boxes["ids"], centers, boxes["yaws"], boxes["sizes"], rgb)
             for j, slot in enumerate(boxes["slots"]):
-                key = (k, int(slot))
-                used.add(key)
-                pos = boxes["centers"][j] + off
-                rgb = (255, 0, 255) if boxes["collision"][j] else tuple(int(c) for c in
-                                                                          boxes["rgb"][j])
-                if boxes["ids"][j] == self.selected:
-                    rgb = (255, 200, 0)
-                self._box(key, boxes["ids"][j], boxes["sizes"][j], pos, boxes["yaws"][j], rgb)
                 if slot < v.num_controlled:
-                    self._label(key, boxes["labels"][j], pos + np.r_[0, 0, 1.5])
+                    used.add((k, int(slot)))
+                    self._label((k, int(slot)), boxes["labels"][j], centers[j] + (0, 0, 1.5))
             segs = views.trajectory_segments(v, d)
             for kind in ("plans", "motion", "driven"):
                 s, c = segs[kind]
@@ -823,29 +837,38 @@ class ClientView:
             if len(lp):
                 self.client.scene.add_point_cloud(f"/lights/{k}", lp + off.astype(np.float32),
                                                   lc, point_size=2.0, point_shape="circle")
-        for key, h in self.boxes.items():
-            if key not in used:
-                h.visible = False
-        for key, h in self.labels.items():
-            if key not in used:
-                h.visible = False
+        self._hide_unused(len(self.views), used)
         if self.selected is not None and self.selected in scene.agents.ids:
             self.agent_md.content = self._agent_text(self.selected)
 
-    def _box(self, key: tuple[int, int], agent_id: str, size: np.ndarray, pos: np.ndarray,
-             yaw: float, rgb: tuple) -> None:
-        h = self.boxes.get(key)
-        if h is None:
-            h = self.client.scene.add_box(f"/agents/{key[0]}/{key[1]}", color=rgb,
-                                          dimensions=tuple(float(x) for x in size))
-            h.on_click(lambda ev, k=key: self.guarded(lambda: self._clicked(k))())
-            self.boxes[key] = h
-        h.agent_id = agent_id
-        h.dimensions = tuple(float(x) for x in size)
-        h.position = tuple(float(x) for x in pos)
-        h.wxyz = _quat(float(yaw))
-        h.color = rgb
-        h.visible = True
+    def _hide_unused(self, n_sets: int, labels_used: set[tuple[int, int]]) -> None:
+        for k in [k for k in self.box_sets if k >= n_sets]:
+            self.box_handles.pop(k).remove()
+            self.box_sets.pop(k)
+        for key, h in self.labels.items():
+            if key not in labels_used and self.label_text.get(key) is not None:
+                h.visible = False
+                self.label_text[key] = None
+
+    def _boxes(self, k: int, ids: list[str], centers: np.ndarray, yaws: np.ndarray,
+               sizes: np.ndarray, rgb: np.ndarray) -> None:
+        """The agents of copy ``k`` as one batched mesh of unit boxes (one message)."""
+        old = self.box_handles.pop(k, None)
+        if old is not None:
+            old.remove()
+        self.box_sets[k] = (list(ids), centers[:, :2].astype(np.float64), yaws.astype(
+            np.float64), sizes[:, :2].astype(np.float64))
+        if not len(ids):
+            return
+        wxyz = np.stack([np.cos(yaws / 2), np.zeros_like(yaws), np.zeros_like(yaws),
+                         np.sin(yaws / 2)], 1).astype(np.float32)
+        h = self.client.scene.add_batched_meshes_simple(
+            f"/agents/{k}", UNIT_BOX_VERTICES, UNIT_BOX_FACES, batched_wxyzs=wxyz,
+            batched_positions=centers.astype(np.float32), batched_scales=sizes.astype(
+                np.float32), batched_colors=rgb.astype(np.uint8), lod="off", flat_shading=True,
+            side="double", cast_shadow=False, receive_shadow=False)
+        h.on_click(lambda ev, k=k: self.guarded(lambda: self._clicked(k, ev))())
+        self.box_handles[k] = h
 
     def _label(self, key: tuple[int, int], text: str, pos: np.ndarray) -> None:
         h = self.labels.get(key)
@@ -853,14 +876,26 @@ class ClientView:
             h = self.client.scene.add_label(f"/labels/{key[0]}/{key[1]}", text,
                                             font_screen_scale=0.7, anchor="bottom-center")
             self.labels[key] = h
-        h.text = text
+        if self.label_text.get(key) != text:
+            h.text = text
+            if self.label_text.get(key) is None:
+                h.visible = True
+            self.label_text[key] = text
         h.position = tuple(float(x) for x in pos)
-        h.visible = True
 
-    def _clicked(self, key: tuple[int, int]) -> None:
-        h = self.boxes.get(key)
-        if h is not None and getattr(h, "agent_id", None):
-            self.select(h.agent_id)
+    def _clicked(self, k: int, event: Any) -> None:
+        """A click on copy ``k``'s boxes: the ray meets the boxes' mid-height plane; the agent
+        whose footprint holds that point (else the nearest within 2 m) is selected."""
+        if k not in self.box_sets:
+            return
+        o, r = np.asarray(event.ray_origin), np.asarray(event.ray_direction)
+        if abs(r[2]) < 1e-9:
+            return
+        hit = o + r * ((BOX_HEIGHT / 2 - o[2]) / r[2])
+        ids, centers, yaws, sizes = self.box_sets[k]
+        j = views.pick_box(centers, yaws, sizes, hit[:2])
+        if j is not None:
+            self.select(ids[j])
 
     def _draw_table(self) -> None:
         rows = views.comparison_table(self.traces, reward_config=self.session.reward_config)
@@ -915,8 +950,10 @@ class ClientView:
                 for lab in self.setup_labels:
                     lab.remove()
                 self.setup_labels = []
-                for h in [*self.boxes.values(), *self.labels.values()]:
-                    h.visible = False
+                for k in list(self.box_handles):
+                    self.box_handles.pop(k).remove()
+                    self.box_sets.pop(k, None)
+                self._hide_unused(0, set())
                 for k in range(MAX_SETUPS):
                     for kind in ("plans", "motion", "driven"):
                         self.client.scene.add_line_segments(
@@ -929,23 +966,17 @@ class ClientView:
                     cam = self.client.camera
                     cam.position = (float(c[0]), float(c[1]) - 0.1, 120.0)
                     cam.look_at = (float(c[0]), float(c[1]), 0.0)
-            used = set()
             for q in range(td.group_size):
-                for a in np.flatnonzero(np.isfinite(td.positions[q, d, :, 0])):
-                    key = (q, int(a))
-                    used.add(key)
-                    size = td.size[a] if td.size is not None and np.isfinite(
-                        td.size[a]).all() else np.array([4.5, 2.0])
-                    pos = np.r_[td.positions[q, d, a], 0.75]
-                    rgb = tuple(int(c) for c in ROLE_COLORS[int(td.roles[a])])
-                    self._box(key, td.agent_ids[a], np.r_[size, 1.5], pos,
-                              float(td.yaw[q, d, a]), rgb)
-                    if a < td.num_controlled and td.planner_name[q][a]:
-                        self._label(key, f"{td.agent_ids[a]} [{td.planner_name[q][a]}]",
-                                    pos + np.r_[0, 0, 1.5])
-            for key, h in [*self.boxes.items(), *self.labels.items()]:
-                if key not in used:
-                    h.visible = False
+                ok = np.flatnonzero(np.isfinite(td.positions[q, d, :, 0]))
+                size = np.full((len(ok), 3), 1.5)
+                size[:, :2] = (4.5, 2.0)
+                if td.size is not None:
+                    known = np.isfinite(td.size[ok]).all(1)
+                    size[known, :2] = td.size[ok][known]
+                centers = np.c_[td.positions[q, d, ok], np.full(len(ok), BOX_HEIGHT / 2)]
+                self._boxes(q, [td.agent_ids[a] for a in ok], centers, td.yaw[q, d, ok],
+                            size, ROLE_COLORS[td.roles[ok]])
+            self._hide_unused(td.group_size, set())
 
 
 def _css(rgb: tuple[int, int, int]) -> str:

@@ -14,8 +14,9 @@ not a model: every agent follows the scene's logged track (for generated scenes 
 IDM / MOBIL expert's drive), so the others do not react to an edit; its reward terms are
 computed on the logged states like any rollout's.
 
-Model setups that share a model and their flags run as one batched rollout (one prefix
-encoding, one group member per setup), which is what keeps an edit's rerun cheap.
+Model setups that share a model and a background mode run as one batched rollout (one prefix
+encoding, one group member per setup, the ego-mode and selector choices per member), which is
+what keeps an edit's rerun cheap.
 """
 
 from __future__ import annotations
@@ -149,7 +150,7 @@ def default_setups(models: Mapping[str, LoadedModel]) -> list[Setup]:
 
 
 def _key(s: Setup) -> tuple:
-    return (s.model, s.ego, s.reactive == "selector", s.background)
+    return (s.model, s.background)
 
 
 def run_setups(scene: Scene, t: int, setups: Sequence[Setup], models: Mapping[str, LoadedModel],
@@ -180,7 +181,7 @@ def run_setups(scene: Scene, t: int, setups: Sequence[Setup], models: Mapping[st
         if s.source == "model":
             groups.setdefault(_key(s), []).append(s)
     with torch.inference_mode(), MODEL_COMPUTE:
-        for (mname, ego, select, background), members in groups.items():
+        for (mname, background), members in groups.items():
             lm = models[mname]
             batch = batch_for(mname, lm.sample)
             G = len(members)
@@ -189,8 +190,10 @@ def run_setups(scene: Scene, t: int, setups: Sequence[Setup], models: Mapping[st
                 k = reactive_planner(s.reactive, lm.num_planners)
                 if k is not None:
                     po[g] = k
+            scorer = torch.tensor([s.ego == "scorer" for s in members])
+            select = torch.tensor([s.reactive == "selector" for s in members])
             tr = rollout(lm.model, batch, group_size=G, policy="greedy", background=background,
-                         ego_mode=ego, select_planners=select, planner_override=po,
+                         ego_mode=scorer, select_planners=select, planner_override=po,
                          reward_config=rc)
             for g, s in enumerate(members):
                 out[s.name] = member(tr, g)

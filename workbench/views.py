@@ -269,20 +269,22 @@ def _fmt(v: Any) -> str:
 
 
 TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
-    ("setup", "setup"), ("collisions", "collisions"), ("ego_collision", "ego hit"),
-    ("min_ttc", "min TTC (s)"), ("progress", "progress (m)"),
-    ("reward/global", "global"), ("reward/vehicle", "vehicle"),
-    ("reward/diversity", "diversity"), ("reward/total", "total"),
-    ("planners_used", "planners"),
+    ("collisions", "collisions (agents)"), ("ego_collision", "ego collision"),
+    ("min_ttc", "min TTC (s)"), ("progress", "ego progress (m)"),
+    ("reward/global", "reward: global"), ("reward/vehicle", "reward: vehicle"),
+    ("reward/diversity", "reward: diversity"), ("reward/total", "reward: total"),
+    ("planners_used", "planners used"),
 )
+"""The metrics of :func:`table_markdown`, one per table row: (row key, label)."""
 
 
 def table_markdown(rows: list[dict[str, Any]]) -> str:
-    """The rows of :func:`comparison_table` as a markdown table (:data:`TABLE_COLUMNS`)."""
-    head = "| " + " | ".join(t for _, t in TABLE_COLUMNS) + " |"
-    rule = "|" + "|".join("---" for _ in TABLE_COLUMNS) + "|"
-    body = ["| " + " | ".join(_fmt(r.get(k, math.nan)) for k, _ in TABLE_COLUMNS) + " |"
-            for r in rows]
+    """The rows of :func:`comparison_table` as a markdown table with one column per setup
+    and one row per metric (:data:`TABLE_COLUMNS`): narrow enough for a side panel."""
+    head = "| metric | " + " | ".join(str(r["setup"]) for r in rows) + " |"
+    rule = "|---|" + "|".join("---:" for _ in rows) + "|"
+    body = ["| " + label + " | " + " | ".join(_fmt(r.get(k, math.nan)) for r in rows) + " |"
+            for k, label in TABLE_COLUMNS]
     return "\n".join([head, rule, *body])
 
 
@@ -333,3 +335,23 @@ def box_extent(box: tuple[float, float, float, float], margin: float = 15.0) -> 
     ``margin``."""
     x0, y0, x1, y1 = box
     return float(max(x1 - x0, y1 - y0) + margin)
+
+
+def pick_box(centers: np.ndarray, yaws: np.ndarray, sizes: np.ndarray, point: np.ndarray,
+             max_distance: float = 2.0) -> int | None:
+    """Index of the box (centres (n, 2), yaws (n,), sizes (n, 2) [length, width]) whose
+    footprint holds ``point`` (2,) (the smallest such box), else of the nearest centre within
+    ``max_distance`` m, else None."""
+    if not len(centers):
+        return None
+    rel = np.asarray(point, np.float64)[None] - np.asarray(centers, np.float64)
+    c, s = np.cos(yaws), np.sin(yaws)
+    lon = rel[:, 0] * c + rel[:, 1] * s
+    lat = -rel[:, 0] * s + rel[:, 1] * c
+    inside = (np.abs(lon) <= sizes[:, 0] / 2) & (np.abs(lat) <= sizes[:, 1] / 2)
+    if inside.any():
+        idx = np.flatnonzero(inside)
+        return int(idx[np.argmin(sizes[idx, 0] * sizes[idx, 1])])
+    dist = np.hypot(rel[:, 0], rel[:, 1])
+    j = int(np.argmin(dist))
+    return j if dist[j] <= max_distance else None

@@ -8,6 +8,7 @@ import shutil
 import time
 import urllib.request
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -167,6 +168,26 @@ def test_browser_edit_rerun_compare(browser, app):
     assert f"agents[{aid}].width" in page.content()
     assert len(view.session.history.edits) == 1
     page.screenshot(path=str(ARTIFACTS / "invalid-edit.png"))
+
+    # clicking a box: the click's ray (straight down onto another agent) selects it
+    other = trace.agent_ids[0][2]
+    boxes = view.box_sets[0]
+    x, y = boxes[1][boxes[0].index(other)]
+    view._clicked(0, SimpleNamespace(ray_origin=(x + 0.3, y, 80.0), ray_direction=(0, 0, -1)))
+    assert view.selected == other
+    page.get_by_role("tab", name="Edit").click()
+    page.get_by_text(f"**{other}**".strip("*")).first.wait_for(timeout=30_000)
+    # dragging the gizmo (its pose set as a drag would, then released): a MoveAgent edit
+    j = view.session.scene.agents.ids.index(other)
+    t0 = view.session.t
+    x0, y0 = view.session.scene.agents.states[j, t0, :2]
+    view.gizmo.position = (float(x0) + 0.5, float(y0), 0.8)
+    view._gizmo_moved()
+    wait_until(lambda: len(view.session.history.edits) == 2, what="the gizmo move")
+    x1, y1 = view.session.scene.agents.states[j, t0, :2]
+    assert x1 == pytest.approx(x0 + 0.5, abs=1e-3) and y1 == pytest.approx(y0, abs=1e-3)
+    page.get_by_role("button", name="Undo").click()
+    wait_until(lambda: len(view.session.history.edits) == 1, what="the undo")
 
     # undo goes back to the original rollout
     page.get_by_role("button", name="Undo").click()

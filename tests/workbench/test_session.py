@@ -63,6 +63,26 @@ def test_batched_setups_match_separate_rollouts(scene, models):
     assert (live == 2).all()
 
 
+def test_mixed_flags_in_one_batch(scene, models):
+    """Selector and scorer setups share one batched rollout and still match their own."""
+    t = valid_windows(scene, TINY_DATA)[0]
+    setups = [Setup("sel", model="tiny", reactive="selector"),
+              Setup("sc", model="tiny", ego="scorer", reactive="planner=3"),
+              Setup("plain", model="tiny")]
+    traces = run_setups(scene, t, setups, models)
+    batch = collate([make_sample(scene, t, TINY_DATA)])
+    m = models["tiny"].model
+    with torch.no_grad():
+        want = {"sel": rollout(m, batch, select_planners=True),
+                "sc": rollout(m, batch, ego_mode="scorer",
+                              planner_override=torch.full((1, batch.num_reactive), 3)),
+                "plain": rollout(m, batch)}
+    for name, w in want.items():
+        torch.testing.assert_close(traces[name].states, w.states, atol=1e-4, rtol=1e-4)
+        assert torch.equal(traces[name].planner, w.planner)
+        assert torch.equal(traces[name].ego_mode, w.ego_mode)
+
+
 def test_expert_trace_is_the_log(scene):
     t = valid_windows(scene, TINY_DATA)[0]
     batch = collate([make_sample(scene, t, TINY_DATA)])

@@ -14,14 +14,22 @@ from tests.helpers import tiny_scene
 from tests.model.conftest import tiny_model
 from workbench.rerun_log import sample_view
 from workbench.views import (
+    LOG_COLOR,
+    PLANNER_PALETTE,
+    TABLE_COLUMNS,
     TABLE_REWARDS,
     agent_boxes,
+    clip_strips,
     comparison_series,
     comparison_table,
+    focus_box,
     light_colors,
     map_arrays,
+    pick_box,
     scene_extent,
     setup_offsets,
+    table_markdown,
+    trajectory_segments,
 )
 
 
@@ -109,3 +117,75 @@ def test_comparison_series(traces):
         assert np.all(s["ttc_min"][name] <= 3.0)
         assert s["reward_step"][name].shape == (R - 1,)
         np.testing.assert_array_equal(s["frames"][name], np.arange(R))
+
+
+def test_trajectory_segments(traces):
+    v = sample_view(next(iter(traces.values())), 0)
+    d = 1
+    segs = trajectory_segments(v, d)
+    ok = v.mask & v.valid[0, d]
+    nc = v.num_controlled
+    W = v.plans.shape[3]
+    s, c = segs["plans"]
+    # one strip per valid controlled agent: W segments from its box centre through its plan
+    assert s.shape == (int(ok[:nc].sum()) * W, 2, 3) and c.shape == s.shape
+    np.testing.assert_allclose(s[0, 0, :2], v.positions[0, d, 0], atol=1e-4)
+    np.testing.assert_allclose(s[W - 1, 1, :2], v.plans[0, d, 0, -1], atol=1e-4)
+    assert (c[0, 0] == PLANNER_PALETTE[int(v.planner[0, 0])]).all()
+    m, _ = segs["motion"]
+    assert m.shape[0] == int(ok[nc:].sum()) * W
+    drv, _ = segs["driven"]
+    seen = (v.valid[0, : d + 1] & v.mask).sum(0)
+    assert drv.shape[0] == int((seen[seen >= 2] - 1).sum())
+
+
+def test_log_colour_without_planner(traces):
+    v = sample_view(next(iter(traces.values())), 0)
+    v.planner[:] = -1
+    _, c = trajectory_segments(v, 0)["plans"]
+    assert (c == LOG_COLOR).all()
+
+
+def test_pick_box():
+    centers = np.array([[0.0, 0.0], [10.0, 0.0], [0.5, 0.0]])
+    yaws = np.array([0.0, math.pi / 2, 0.0])
+    sizes = np.array([[4.0, 2.0], [4.0, 2.0], [1.0, 1.0]])
+    assert pick_box(centers, yaws, sizes, np.array([-1.5, 0.5])) == 0
+    assert pick_box(centers, yaws, sizes, np.array([0.6, 0.1])) == 2  # the smaller box
+    assert pick_box(centers, yaws, sizes, np.array([10.5, 1.8])) == 1  # rotated footprint
+    assert pick_box(centers, yaws, sizes, np.array([11.5, 0.0])) == 1  # nearest, within 2 m
+    assert pick_box(centers, yaws, sizes, np.array([30.0, 30.0])) is None
+    assert pick_box(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros(2)) is None
+
+
+def test_clip_strips_cuts_at_the_box():
+    line = np.stack([np.arange(-5.0, 6.0), np.zeros(11)], 1)
+    out = clip_strips([line], (-2.0, -1.0, 2.0, 1.0))
+    assert len(out) == 1 and out[0][0, 0] == -2 and out[0][-1, 0] == 2
+    zig = np.array([[0.0, 0.0], [1.0, 0.0], [9.0, 0.0], [0.0, 0.5], [0.5, 0.5]])
+    pieces = clip_strips([zig], (-1.0, -1.0, 2.0, 1.0))
+    assert [len(p) for p in pieces] == [2, 2]
+    assert clip_strips([np.array([[5.0, 5.0], [6.0, 6.0]])], (0, 0, 1, 1)) == []
+
+
+def test_focus_box_follows_the_ego():
+    sc = tiny_scene(num_steps=11)
+    x0, y0, x1, y1 = focus_box(sc, 2, 4, margin=10.0)
+    ego = sc.agents.states[sc.ego_index, 2:7, :2]
+    assert x0 == pytest.approx(ego[:, 0].min() - 10) and x1 == pytest.approx(
+        ego[:, 0].max() + 10)
+    assert y0 == pytest.approx(ego[:, 1].min() - 10) and y1 == pytest.approx(
+        ego[:, 1].max() + 10)
+
+
+def test_table_markdown(traces):
+    rows = comparison_table(traces)
+    text = table_markdown(rows)
+    lines = text.splitlines()
+    assert len(lines) == 2 + len(TABLE_COLUMNS)
+    assert lines[0] == "| metric | " + " | ".join(r["setup"] for r in rows) + " |"
+    assert lines[2] == "| collisions (agents) | " + " | ".join(
+        str(r["collisions"]) for r in rows) + " |"
+    total = next(x for x in lines if x.startswith("| reward: total |"))
+    assert total.split(" | ")[1:] == [f"{r['reward/total']:.2f}" for r in rows[:-1]] + [
+        f"{rows[-1]['reward/total']:.2f} |"]
