@@ -127,7 +127,7 @@ def main() -> None:
             view.apply_edit(SetSize(aid, base_len + 0.05 * (k % 7), 1.9 + 0.02 * (k % 5)))
             parts["apply_ms"].append(1000 * (time.perf_counter() - t0))
             with view.rerun_done:  # block (no polling: a polling thread holds the GIL)
-                view.rerun_done.wait_for(lambda: len(view.latencies_ms) > n0, timeout=60)
+                view.rerun_done.wait_for(lambda n=n0: len(view.latencies_ms) > n, timeout=60)
             lat.append(1000 * (time.perf_counter() - t0))
             for key in ("rollout_ms", "draw_ms"):
                 parts[key].append(view.timing[key])
@@ -141,7 +141,8 @@ def main() -> None:
             cdp.send("Page.setWebLifecycleState", {"state": "active"})
         browser.close()
     app.stop()
-    print(f"model {lm.name} ({lm.source}); scene {scene.meta.scene_id} with {scene.agents.num_agents} agents, {n_slots} "
+    print(f"model {lm.name} ({lm.source}); scene {scene.meta.scene_id} with "
+          f"{scene.agents.num_agents} agents, {n_slots} "
           f"slots in the window; setups {[s.name for s in setups]}; torch threads "
           f"{torch.get_num_threads()}; {args.edits} edits; page "
           f"{'frozen' if args.freeze_page else 'rendering'} ({args.viewport})")

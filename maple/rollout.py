@@ -289,11 +289,11 @@ def rollout(
     ``select_planners``: draw each reactive agent's planner from the RL selector head (sampling)
     or take its argmax (otherwise). ``ego_mode`` and ``select_planners`` may also be bool
     tensors, (G,) per group member or (B * G,) per row (``ego_mode`` True: the scorer), so
-    that setups differing only in these run as one batched rollout. ``rewards``: compute the reward terms
-    (:mod:`maple.rewards`) with ``reward_config``. ``replay``: a previous trace of the same
-    batch and group size whose actions (latents, ego modes, planner choices, motion modes) are
-    taken again instead of drawn, so that their log-probabilities are re-evaluated under the
-    current parameters (GRPO inner iterations, the KL to a reference policy).
+    that setups differing only in these run as one batched rollout. ``rewards``: compute the
+    reward terms (:mod:`maple.rewards`) with ``reward_config``. ``replay``: a previous trace of
+    the same batch and group size whose actions (latents, ego modes, planner choices, motion
+    modes) are taken again instead of drawn, so that their log-probabilities are re-evaluated
+    under the current parameters (GRPO inner iterations, the KL to a reference policy).
     ``sample_posterior``: with ``policy="teacher"`` in training mode, draw the posterior
     latents (the VAE's reparameterised sample) rather than take their means.
     """

@@ -25,8 +25,9 @@ app = typer.Typer(
 
 SETUP_HELP = ("A planner setup, repeatable; comma-separated tokens: 'default' (planners from "
               "the behaviour categories), 'selector' (the RL selector's choice), 'planner=K' "
-              "(every reactive agent uses behaviour planner K), 'scorer' (the ego mode from "
-              "the mode scorer), 'sample' (sampled latents), 'log' (background from the log).")
+              "(every reactive agent drives with planner_K, pool id K), 'scorer' (the ego "
+              "mode from the mode scorer), 'sample' (sampled latents), 'log' (background "
+              "from the log).")
 
 
 @app.command("versions")
@@ -207,8 +208,10 @@ def serve(
     host: Annotated[str, typer.Option(help="Address to bind (127.0.0.1: this machine only).")
                     ] = "127.0.0.1",
     port: Annotated[int, typer.Option(help="HTTP port.")] = 8080,
-    threads: Annotated[int | None, typer.Option(help="torch CPU threads (default: torch's).")
-                       ] = None,
+    threads: Annotated[int, typer.Option(
+        help="torch CPU threads for the rollouts (default 1: a rollout is many small ops, and "
+             "on a small machine shared with a browser one thread was fastest; 0: torch's "
+             "default).")] = 1,
 ) -> None:
     """Serve the workbench web app: edit a scene's agents, rerun the latent rollout and compare
     planner setups side by side; Ctrl-C stops."""
@@ -222,8 +225,8 @@ def serve(
 
     if not 1 <= port <= 65535:
         raise MapleInputError(f"port must be 1..65535, got {port}", field="--port")
-    if threads is not None:
-        torch.set_num_threads(max(1, threads))
+    if threads > 0:
+        torch.set_num_threads(threads)
     if recording is not None:
         list_entities(recording)  # a clear error for a missing or corrupted file
     models = {}
@@ -248,6 +251,8 @@ def serve(
     except OSError as err:
         raise MapleInputError(f"cannot serve on {host}:{port}: {err.strerror or err}",
                               field="--port") from None
+    if wb.port != port:
+        typer.echo(f"port {port} is in use: serving on {wb.port}", err=True)
     typer.echo(f"MAPLE workbench at {wb.url}  (models: {', '.join(models)}; scenes: "
                f"{scenes}; Ctrl-C stops)")
     sys.stdout.flush()

@@ -87,7 +87,7 @@ def test_record_setups_side_by_side(tmp_path):
     assert sorted(t.prefix for t in data.traces) == ["default", "planner_2_scorer"]
     forced = next(t for t in data.traces if t.prefix == "planner_2_scorer")
     react = forced.planner[0, 1:][forced.planner[0, 1:] >= 0]
-    assert len(react) and (react == 3).all()  # behaviour planner 2 = pool id 3
+    assert len(react) and (react == 2).all()  # planner=2 is pool id 2, named planner_2
     assert not list(tmp_path.glob("*.partial.rrd"))
 
 
