@@ -25,9 +25,11 @@ app.add_typer(scenes_app, name="scenes")
 
 
 def _register() -> None:
+    from maple.cli_eval import eval_command
     from maple.cli_train import train_command
 
     app.command("train")(train_command)
+    app.command("eval")(eval_command)
 
 
 def _err(msg: str) -> None:

@@ -5,7 +5,8 @@
 :class:`TraceData` per logged trace (per-rollout-step arrays of every group member) and the
 loss / metric series. A file without footer (the writer was killed) is read by a whole-file
 scan; one whose last message was cut off mid-write is read up to its last complete message.
-:func:`list_entities` lists the entity paths. Bad files raise
+:func:`list_entities` lists the entity paths; :func:`read_sim_recording` reads the routes of a
+:class:`~workbench.rerun_log.SimLogger` (closed-loop simulator) recording. Bad files raise
 :class:`~maple.errors.MapleInputError` naming the file.
 """
 
@@ -22,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from maple.errors import MapleInputError
-from workbench.rerun_log import MAP_KINDS, REWARD_TERMS, STEP_TERMS, reward_path
+from workbench.rerun_log import MAP_KINDS, REWARD_TERMS, ROUTE_METRICS, STEP_TERMS, reward_path
 
 _SKIP = ("rerun.controls.RowId", "log_time")
 
@@ -362,5 +363,160 @@ def read_recording(path: str | Path) -> RecordingData:
         raise MapleInputError(f"not a MAPLE rollout recording ({err!r})", source=path) from None
 
 
-__all__ = ["Collision", "MapData", "RecordingData", "TraceData", "list_entities",
-           "read_recording"]
+# ------------------------------------------------------------------------------------------
+# closed-loop simulator recordings (workbench.rerun_log.SimLogger)
+
+
+@dataclass
+class SimEventData:
+    """One logged :class:`~maple.eval.sim.SimEvent`: ``time`` (s), ``step``, ``kind``, ``other``
+    (None when it had none) and the logged ``text``."""
+
+    time: float
+    step: int
+    kind: str
+    other: str | None
+    text: str
+
+
+@dataclass
+class SimRouteData:
+    """One route of a :class:`~workbench.rerun_log.SimLogger` recording. Axis order: T logged
+    steps, A agents (the scene's agent order), P plan points. World frame.
+
+    ``time`` (T,) seconds (the ``sim_time`` timeline) and ``step`` (T,) simulator steps;
+    ``positions`` (T, A, 2) and ``yaw`` (T, A) box centres and headings (NaN where the agent was
+    invalid); ``roles`` (A,) 0 ego / 1 reactive / 2 background; ``sizes`` (A, 2) [length,
+    width]; ``plan`` (T, P, 2) the ego's plan (NaN-padded; all NaN before the first plan);
+    ``speed`` (T,) ego speed (m/s); ``progress`` (T,) metres along the route; ``route`` (N, 2)
+    the route polyline; ``events`` the infractions in time order; ``metrics`` the final
+    :data:`~workbench.rerun_log.ROUTE_METRICS`; ``summary`` the markdown summary.
+    """
+
+    key: str
+    route_id: str
+    index: int
+    scene: str
+    world: str
+    termination: str
+    agent_ids: list[str]
+    ego_index: int
+    roles: np.ndarray
+    sizes: np.ndarray
+    time: np.ndarray
+    step: np.ndarray
+    positions: np.ndarray
+    yaw: np.ndarray
+    plan: np.ndarray
+    speed: np.ndarray
+    progress: np.ndarray
+    route: np.ndarray
+    events: list[SimEventData]
+    metrics: dict[str, float]
+    summary: str
+
+    @property
+    def num_steps(self) -> int:
+        return int(self.time.shape[0])
+
+    @property
+    def ego_positions(self) -> np.ndarray:
+        """(T, 2) the ego's positions."""
+        return self.positions[:, self.ego_index]
+
+
+def _seconds(v: Any) -> float:
+    return v.total_seconds() if hasattr(v, "total_seconds") else float(v) / 1e9
+
+
+def _timed(tab: dict[str, list] | None) -> list[int]:
+    """Non-static rows of ``tab``, ordered by ``sim_time``."""
+    if tab is None:
+        return []
+    rows = [i for i in range(len(tab["__static"])) if not tab["__static"][i]]
+    return sorted(rows, key=lambda i: _seconds(tab["sim_time"][i]))
+
+
+def _decode_route(tables: dict, meta: dict[str, Any]) -> SimRouteData:
+    key, world = str(_one(meta["key"])), str(_one(meta["world"]))
+    ids = [str(a) for a in (meta.get("agent_ids") or [])]
+    A = len(ids)
+    tab = tables.get(f"{world}/agents")
+    rows = _timed(tab)
+    T = len(rows)
+    time = np.array([_seconds(tab["sim_time"][i]) for i in rows]) if T else np.zeros(0)
+    step = np.array([int(_one(tab["step"][i])) for i in rows], dtype=np.int64)
+    pos, yaw = np.full((T, A, 2), np.nan), np.full((T, A), np.nan)
+    for t, i in enumerate(rows):
+        slot = np.asarray(tab["slot"][i] or [], dtype=np.int64)
+        if len(slot):
+            pos[t, slot] = np.asarray(tab["Boxes3D:centers"][i], dtype=np.float64)[:, :2]
+            q = np.asarray(tab["Boxes3D:quaternions"][i], dtype=np.float64)
+            yaw[t, slot] = 2 * np.arctan2(q[:, 2], q[:, 3])
+    at = {round(float(x), 6): t for t, x in enumerate(time)}
+
+    def per_step(ent: str) -> list[tuple[int, Any, int]]:
+        """(step slot, table, row) of every row of ``ent`` at a logged step time."""
+        tb = tables.get(ent)
+        got = [(at.get(round(_seconds(tb["sim_time"][i]), 6)), tb, i) for i in _timed(tb)]
+        return [g for g in got if g[0] is not None]
+
+    strips = [(t, np.asarray(tb["LineStrips3D:strips"][i][0], dtype=np.float64)[:, :2])
+              for t, tb, i in per_step(f"{world}/plan") if tb["LineStrips3D:strips"][i]]
+    plan = np.full((T, max((len(p) for _, p in strips), default=0), 2), np.nan)
+    for t, p in strips:
+        plan[t, :len(p)] = p
+    series = {}
+    for name in ("ego_speed", "progress"):
+        out = np.full(T, np.nan)
+        for t, tb, i in per_step(f"plots/{name}/{key}"):
+            out[t] = float(_one(tb["Scalars:scalars"][i]))
+        series[name] = out
+    events = []
+    tab = tables.get("events/sim")
+    for i in _timed(tab):
+        if str(_one(tab["route_key"][i])) != key:
+            continue
+        for text, kind, st, other in zip(tab["TextLog:text"][i], tab["kind"][i], tab["step"][i],
+                                         tab["other"][i], strict=True):
+            events.append(SimEventData(_seconds(tab["sim_time"][i]), int(st), str(kind),
+                                       str(other) or None, str(text)))
+    route = np.zeros((0, 2))
+    tab = tables.get(f"{world}/route")
+    if tab and tab.get("LineStrips3D:strips") and tab["LineStrips3D:strips"][-1]:
+        route = np.asarray(tab["LineStrips3D:strips"][-1][0], dtype=np.float64)[:, :2]
+    return SimRouteData(
+        key=key, route_id=str(_one(meta["route_id"])), index=int(_one(meta["index"])),
+        scene=str(_one(meta["scene"])), world=world, termination=str(_one(meta["termination"])),
+        agent_ids=ids, ego_index=int(_one(meta["ego_index"])),
+        roles=np.asarray(meta.get("roles") or [], dtype=np.int64),
+        sizes=np.asarray(meta.get("sizes") or [], dtype=np.float64).reshape(-1, 2),
+        time=time, step=step, positions=pos, yaw=yaw, plan=plan, speed=series["ego_speed"],
+        progress=series["progress"], route=route, events=events,
+        metrics={m: float(_one(meta[m])) for m in ROUTE_METRICS if m in meta},
+        summary=str(_one(meta.get("TextDocument:text")) or ""))
+
+
+def read_sim_recording(path: str | Path) -> list[SimRouteData]:
+    """The routes (ordered by their ``route`` index) of a recording written by
+    :class:`workbench.rerun_log.SimLogger`; a route whose ``end_route`` never ran (a killed
+    writer) is absent. Bad files raise :class:`~maple.errors.MapleInputError`."""
+    path = Path(path)
+    entry, chunks = _chunks(path)
+    if entry is None:
+        raise MapleInputError("the file holds no recording", source=path)
+    try:
+        tables = _table(chunks)
+        routes = []
+        for ent in sorted(e for e in tables if e.startswith("routes/")):
+            tab = tables[ent]
+            rows = [i for i in range(len(tab["__static"])) if tab["key"][i] is not None]
+            if rows:
+                routes.append(_decode_route(tables, {k: v[rows[-1]] for k, v in tab.items()}))
+        return sorted(routes, key=lambda r: (r.index, r.key))
+    except (KeyError, ValueError, TypeError, IndexError) as err:
+        raise MapleInputError(f"not a MAPLE simulator recording ({err!r})", source=path) from None
+
+
+__all__ = ["Collision", "MapData", "RecordingData", "SimEventData", "SimRouteData", "TraceData",
+           "list_entities", "read_recording", "read_sim_recording"]

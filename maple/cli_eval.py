@@ -1,0 +1,91 @@
+"""`maple eval`: closed-loop evaluation of a policy on a suite with Bench2Drive's metrics."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from maple.errors import MapleInputError
+
+
+def eval_command(
+    suite: Annotated[str, typer.Option(
+        help="b2d-lite (28 scenario types x 5 held-out seeds), smoke (3 routes) or dir:PATH "
+             "(every scene file in a folder, e.g. imported real scenes)")] = "b2d-lite",
+    checkpoint: Annotated[Path | None, typer.Option(
+        help="A trained model (model.json of a run): needed for --policy maple.")] = None,
+    policy: Annotated[str, typer.Option(
+        help="maple (the checkpoint, one forward pass per replan, rollout off), expert (the "
+             "privileged rule-based planner) or cv (constant velocity).")] = "maple",
+    workers: Annotated[int, typer.Option(help="Routes run in this many processes.")] = 1,
+    agents: Annotated[str, typer.Option(
+        help="Other agents: reactive (follow their logged paths, braking for what is ahead, "
+             "the ego included) or log (replay).")] = "reactive",
+    replan_hz: Annotated[float, typer.Option(help="How often the policy plans (Hz).")] = 2.0,
+    limit: Annotated[int | None, typer.Option(help="Only the first N routes.")] = None,
+    out: Annotated[Path | None, typer.Option(
+        help="Output folder for results.json and table.md (default out/eval/<suite>-<policy>)")
+    ] = None,
+    name: Annotated[str | None, typer.Option(help="Row name in the table.")] = None,
+    log_rerun: Annotated[bool, typer.Option(
+        "--log-rerun", help="Record every closed-loop step (sim_time timeline) to "
+                            "<out>/eval.rrd.")] = False,
+    threads: Annotated[int, typer.Option(help="torch threads per worker.")] = 1,
+) -> None:
+    """Drive every route of a suite in closed loop and print DS, SR, efficiency, comfort,
+    multi-ability and open-loop L2 in the paper's layout."""
+    from tqdm import tqdm
+
+    from maple.eval.runner import PolicySpec, evaluate, write_report
+    from maple.eval.suites import get_suite
+
+    spec = PolicySpec(policy, str(checkpoint) if checkpoint else None, agents,
+                      replan_hz).check()
+    if checkpoint is not None:
+        if not checkpoint.exists():
+            raise MapleInputError("no such checkpoint", source=checkpoint)
+        from maple.train.trainer import load_model
+
+        load_model(checkpoint)  # a clear error here, not one per worker
+    routes = get_suite(suite, limit=limit)
+    out_dir = out or Path("out/eval") / f"{suite.replace(':', '_').replace('/', '_')}-{policy}"
+    label = name or (policy if policy != "maple" else f"maple ({checkpoint})")
+    bar = tqdm(total=len(routes), desc=f"{suite} / {policy}", unit="route", file=sys.stderr,
+               disable=None)
+    t0 = time.perf_counter()
+
+    def progress(o) -> None:
+        bar.update(1)
+        bar.set_postfix(DS=f"{o.scores['driving_score']:.0f}", refresh=False)
+
+    outcomes = evaluate(routes, spec, workers=workers, keep_steps=log_rerun, threads=threads,
+                        progress=progress)
+    bar.close()
+    seconds = time.perf_counter() - t0
+    if log_rerun:
+        _log(out_dir / "eval.rrd", outcomes)
+    res, table_path, table = write_report(out_dir, label, spec, suite, outcomes, seconds)
+    typer.echo(table)
+    typer.echo(f"{len(routes)} routes in {seconds:.1f} s ({60 * len(routes) / seconds:.1f} "
+               f"routes/min, {workers} worker(s)); wrote {res} and {table_path}"
+               + (f" and {out_dir / 'eval.rrd'}" if log_rerun else ""))
+
+
+def _log(path: Path, outcomes) -> None:
+    import os
+
+    from workbench.rerun_log import SimLogger
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".partial.rrd")
+    with SimLogger(tmp) as log:
+        for i, o in enumerate(outcomes):
+            log.begin_route(o.scene, o.record.route_id, index=i)
+            for k, state in enumerate(o.steps or []):
+                log.step(k, state)
+            log.end_route(o.result)
+    os.replace(tmp, path)

@@ -1,0 +1,240 @@
+"""Running a policy over a suite in closed loop, in parallel processes, and scoring it.
+
+:func:`evaluate` drives every route of a suite with a policy (built once per worker process
+from a picklable :class:`PolicySpec`), turns each :class:`~maple.eval.sim.SimResult` into a
+:class:`~maple.eval.metrics.RouteRecord` and summarises them with Bench2Drive's metrics
+(:func:`~maple.eval.metrics.summarize`). The open-loop L2 (2 s at 2 Hz) is measured on each
+route's logged ego at a few steps, for policies that can plan from a logged scene.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from maple.errors import MapleInputError
+from maple.eval import metrics as M
+from maple.eval.sim import ConstantVelocityPolicy, ExpertPolicy, SimResult, run_route
+from maple.eval.suites import Route
+from maple.scene.types import DT, Scene
+
+POLICIES = ("maple", "expert", "cv")
+_INFRACTION = {"collision_pedestrian": M.InfractionKind.COLLISION_PEDESTRIAN,
+               "collision_vehicle": M.InfractionKind.COLLISION_VEHICLE,
+               "collision_static": M.InfractionKind.COLLISION_STATIC,
+               "red_light": M.InfractionKind.RED_LIGHT,
+               "stop_sign": M.InfractionKind.STOP_SIGN,
+               "timeout": M.InfractionKind.SCENARIO_TIMEOUT}
+_TERMINATION = {"completed": "completed", "route_deviation": "route_deviation",
+                "blocked": "blocked", "timeout": "timeout", "end_of_scene": "timeout",
+                "max_steps": "timeout"}
+OPEN_LOOP_STEPS = 4
+"""Logged steps per route (evenly spread over its valid windows) where the open-loop L2 is
+measured."""
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """What to drive with: ``kind`` in :data:`POLICIES`; ``checkpoint`` for ``maple``."""
+
+    kind: str
+    checkpoint: str | None = None
+    agents: str = "reactive"
+    replan_hz: float = 2.0
+
+    def check(self) -> PolicySpec:
+        if self.kind not in POLICIES:
+            raise MapleInputError(f"policy must be one of {POLICIES}, got {self.kind!r}",
+                                  field="--policy")
+        if self.kind == "maple" and not self.checkpoint:
+            raise MapleInputError("--policy maple needs --checkpoint", field="--checkpoint")
+        if self.agents not in ("reactive", "log"):
+            raise MapleInputError(f"agents must be 'reactive' or 'log', got {self.agents!r}",
+                                  field="--agents")
+        if not (self.replan_hz > 0 and self.replan_hz <= 10):
+            raise MapleInputError(f"replan rate must be in (0, 10] Hz, got {self.replan_hz}",
+                                  field="--replan-hz")
+        return self
+
+    def build(self) -> Any:
+        if self.kind == "expert":
+            return ExpertPolicy()
+        if self.kind == "cv":
+            return ConstantVelocityPolicy()
+        from maple.eval.policies import MaplePolicy
+
+        return MaplePolicy.from_checkpoint(self.checkpoint)
+
+
+@dataclass
+class RouteOutcome:
+    """One evaluated route: its record, the per-route scores and, when asked, the steps to
+    log (``steps``: the simulator's ``on_step`` dicts) and the scene."""
+
+    record: M.RouteRecord
+    scores: dict[str, Any]
+    open_loop_l2: float
+    seconds: float
+    steps: list[dict] | None = field(default=None, repr=False)
+    scene: Scene | None = field(default=None, repr=False)
+    result: SimResult | None = field(default=None, repr=False)
+
+
+def to_record(route_id: str, result: SimResult, progress: np.ndarray) -> M.RouteRecord:
+    """A :class:`RouteRecord` from a simulator result and the ego's route progress per step."""
+    ego = np.stack([result.x, result.y, result.yaw, result.speed, result.accel], 1)
+    ego_cp, traffic_cp = M.checkpoint_speeds(progress, result.speed, result.surround_speed,
+                                             result.route_length)
+    abilities = () if result.ability in ("", "none") else (result.ability,)
+    return M.RouteRecord(
+        route_id=route_id, scenario=result.scenario_type, abilities=abilities,
+        route_length=float(result.route_length),
+        distance_completed=float(np.clip(result.progress, 0.0, result.route_length)),
+        termination=_TERMINATION[result.termination],
+        infractions=tuple(M.InfractionEvent(_INFRACTION[e.kind], float(e.time), str(e.other))
+                          for e in result.events if e.kind in _INFRACTION),
+        off_route_share=float(result.off_route_share), ego_states=ego,
+        checkpoint_ego_speed=ego_cp, checkpoint_traffic_speed=traffic_cp, dt=DT).validate()
+
+
+def route_scores(record: M.RouteRecord) -> dict[str, Any]:
+    return {"route_id": record.route_id, "scenario": record.scenario,
+            "abilities": [a.value for a in record.abilities],
+            "termination": record.termination,
+            "route_completion": M.route_completion(record),
+            "infraction_penalty": M.infraction_penalty(record),
+            "driving_score": M.driving_score(record), "success": M.success(record),
+            "efficiency": M.efficiency(record), "comfort": M.comfort(record),
+            "infractions": [{"kind": e.kind.value, "t": e.t, "detail": e.detail}
+                            for e in record.infractions],
+            "off_route_share": record.off_route_share}
+
+
+def _open_loop_l2(policy: Any, scene: Scene) -> float:
+    """Mean L2 (m) of the policy's logged-scene plan against the logged ego over 2 s at 2 Hz
+    at :data:`OPEN_LOOP_STEPS` steps; NaN for a policy without ``open_loop_plan``."""
+    plan_fn = getattr(policy, "open_loop_plan", None)
+    if plan_fn is None:
+        return float("nan")
+    ag, e = scene.agents, scene.ego_index
+    horizon = int(round(2.0 / DT))
+    ts = [t for t in range(scene.num_steps - horizon) if ag.valid[e, t]
+          and ag.valid[e, t: t + horizon + 1].all()]
+    if not ts:
+        return float("nan")
+    pick = [ts[i] for i in np.linspace(0, len(ts) - 1, min(OPEN_LOOP_STEPS, len(ts)))
+            .round().astype(int)]
+    preds, gts = [], []
+    for t in pick:
+        plan = np.asarray(plan_fn(scene, t))[: M.OPEN_LOOP_WAYPOINTS]
+        x, y, yaw = ag.states[e, t, :3]
+        c, s = np.cos(yaw), np.sin(yaw)
+        fut = ag.states[e, [t + 5 * (k + 1) for k in range(M.OPEN_LOOP_WAYPOINTS)], :2] - (x, y)
+        gts.append(np.stack([fut[:, 0] * c + fut[:, 1] * s, -fut[:, 0] * s + fut[:, 1] * c], 1))
+        preds.append(plan)
+    return M.open_loop_l2(np.stack(preds), np.stack(gts))
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(spec: PolicySpec, threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(max(1, threads))
+    _WORKER["spec"], _WORKER["policy"] = spec, spec.build()
+
+
+def _run(job: tuple[Route, bool]) -> RouteOutcome:
+    route, keep_steps = job
+    spec, policy = _WORKER["spec"], _WORKER["policy"]
+    t0 = time.perf_counter()
+    scene = route.load()
+    progress: list[float] = []
+    steps: list[dict] | None = [] if keep_steps else None
+
+    def on_step(step: int, state: dict) -> None:
+        progress.append(float(state["progress"]))
+        if steps is not None:
+            steps.append({k: (v.copy() if isinstance(v, np.ndarray) else v)
+                          for k, v in state.items() if k != "events"})
+
+    result = run_route(scene, policy, agents=spec.agents, replan_hz=spec.replan_hz,
+                       on_step=on_step)
+    record = to_record(route.route_id, result, np.asarray(progress))
+    l2 = _open_loop_l2(policy, scene)
+    return RouteOutcome(record, route_scores(record), l2, time.perf_counter() - t0,
+                        steps=steps, scene=scene if keep_steps else None,
+                        result=result if keep_steps else None)
+
+
+def evaluate(routes: Sequence[Route], spec: PolicySpec, *, workers: int = 1,
+             keep_steps: bool = False, threads: int = 1,
+             progress: Callable[[RouteOutcome], None] | None = None) -> list[RouteOutcome]:
+    """Runs every route (in ``workers`` processes; 1: in this process) and returns the
+    outcomes in suite order. ``keep_steps``: keep every step for logging."""
+    spec.check()
+    if workers < 1:
+        raise MapleInputError(f"workers must be >= 1, got {workers}", field="--workers")
+    jobs = [(r, keep_steps) for r in routes]
+    out: list[RouteOutcome | None] = [None] * len(jobs)
+    if workers == 1:
+        _init_worker(spec, threads)
+        for i, job in enumerate(jobs):
+            out[i] = _run(job)
+            if progress:
+                progress(out[i])
+        return out  # type: ignore[return-value]
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers, initializer=_init_worker, initargs=(spec, threads)) as pool:
+        for i, res in pool.imap_unordered(_indexed, list(enumerate(jobs))):
+            out[i] = res
+            if progress:
+                progress(res)
+    return out  # type: ignore[return-value]
+
+
+def _indexed(item: tuple[int, tuple[Route, bool]]) -> tuple[int, RouteOutcome]:
+    return item[0], _run(item[1])
+
+
+def summary(outcomes: Sequence[RouteOutcome]) -> dict[str, float]:
+    l2 = [o.open_loop_l2 for o in outcomes if np.isfinite(o.open_loop_l2)]
+    return M.summarize([o.record for o in outcomes],
+                       l2=float(np.mean(l2)) if l2 else float("nan"))
+
+
+def write_report(out_dir: Path, name: str, spec: PolicySpec, suite: str,
+                 outcomes: Sequence[RouteOutcome], seconds: float) -> tuple[Path, Path, str]:
+    """``results.json`` (spec, summary, every route) and ``table.md`` in ``out_dir``, each
+    written to a temporary file and renamed. Returns both paths and the table."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    s = summary(outcomes)
+    table = M.markdown_table({name: s})
+    doc = {"suite": suite, "policy": asdict(spec), "routes": len(outcomes),
+           "seconds": seconds, "summary": s, "per_route": [o.scores for o in outcomes]}
+    paths = (out_dir / "results.json", out_dir / "table.md")
+    for path, text in zip(paths, (json.dumps(doc, indent=1, default=_json_default),
+                                  table + "\n"), strict=True):
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    return paths[0], paths[1], table
+
+
+def _json_default(v: Any) -> Any:
+    if isinstance(v, np.generic):
+        return v.item()
+    raise TypeError(f"not JSON serialisable: {type(v).__name__}")
+
+
+__all__ = ["POLICIES", "PolicySpec", "RouteOutcome", "evaluate", "route_scores", "summary",
+           "to_record", "write_report"]

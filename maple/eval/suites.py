@@ -1,0 +1,104 @@
+"""Evaluation suites: fixed lists of routes (scenes) for closed-loop evaluation.
+
+- ``b2d-lite``: every generated scenario type x :data:`B2D_LITE_SEEDS` seeds (28 x 5 = 140
+  routes), on seeds held out from training: training scenes take their seeds from
+  :func:`maple.scene.generator.scene_plan` (a 63-bit hash of the run seed and the scene index),
+  evaluation routes use small explicit seeds offset by :data:`EVAL_SEED_BASE`, and
+  :func:`check_held_out` verifies that none of them is a training seed of a given plan.
+- ``smoke``: three short routes of different kinds, for tests and CI.
+- ``dir:PATH``: every scene file in a folder (generated, edited or imported real scenes: the
+  route is the ego's logged path, the other agents replay or react).
+
+A route is ``(route_id, loader)`` where ``loader()`` returns the :class:`Scene`; generated
+scenes are built when a worker needs them (so a suite is cheap to list and to send to worker
+processes).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+
+from maple.errors import MapleInputError
+from maple.scene.generator import generate_scene, list_scenario_types, scene_plan
+from maple.scene.io import load_scene
+from maple.scene.types import Scene
+
+EVAL_SEED_BASE = 7_000_000
+"""Seeds of evaluation routes are ``EVAL_SEED_BASE + k``."""
+B2D_LITE_SEEDS = 5
+EVAL_DURATION_S = 24.0
+"""Generated evaluation scenes last longer than training ones (15 s): the scored route ends
+where the logged expert is at the scene's end, so a longer scene takes the route through the
+whole scenario (past the junction, the obstacle, the merge)."""
+SMOKE = (("HighwayCutIn", 0), ("SignalizedJunctionLeftTurn", 1), ("ParkedObstacle", 2))
+SUITES = ("b2d-lite", "smoke")
+
+
+@dataclass(frozen=True)
+class Route:
+    """One evaluation route: ``route_id`` and how to build its scene."""
+
+    route_id: str
+    load: Callable[[], Scene]
+
+
+def _generated(scenario_type: str, seed: int) -> Route:
+    return Route(f"{scenario_type}:{seed}", partial(generate_scene, scenario_type, seed,
+                                                    duration_s=EVAL_DURATION_S))
+
+
+def _file(path: Path) -> Scene:
+    return load_scene(path)
+
+
+def get_suite(name: str, *, limit: int | None = None) -> list[Route]:
+    """The routes of suite ``name`` (:data:`SUITES` or ``dir:PATH``), the first ``limit``."""
+    if name == "b2d-lite":
+        routes = [_generated(t, EVAL_SEED_BASE + k) for k in range(B2D_LITE_SEEDS)
+                  for t in list_scenario_types()]
+    elif name == "smoke":
+        routes = [_generated(t, EVAL_SEED_BASE + k) for t, k in SMOKE]
+    elif name.startswith("dir:"):
+        root = Path(name[4:])
+        if not root.is_dir():
+            raise MapleInputError(f"no such folder {str(root)!r}", field="--suite")
+        files = sorted(p for p in root.rglob("*") if p.name.endswith((".json", ".json.gz")))
+        if not files:
+            raise MapleInputError(f"no scene files (.json / .json.gz) in {str(root)!r}",
+                                  field="--suite")
+        routes = [Route(str(p.relative_to(root)), partial(_file, p)) for p in files]
+    else:
+        raise MapleInputError(f"unknown suite {name!r}: one of {', '.join(SUITES)} or "
+                              "dir:PATH (a folder of scene files)", field="--suite")
+    if limit is not None:
+        if limit < 1:
+            raise MapleInputError(f"limit must be >= 1, got {limit}", field="--limit")
+        routes = routes[:limit]
+    return routes
+
+
+def eval_seeds(name: str) -> list[tuple[str, int]]:
+    """``(scenario_type, seed)`` of a generated suite's routes."""
+    out = []
+    for r in get_suite(name):
+        t, _, s = r.route_id.partition(":")
+        out.append((t, int(s)))
+    return out
+
+
+def check_held_out(name: str, plans: Iterable[tuple[list[str] | None, int, int]]) -> None:
+    """Raises ``ValueError`` if a route of suite ``name`` is a training scene of one of the
+    ``(types, n, seed)`` training plans (:func:`~maple.scene.generator.scene_plan`)."""
+    routes = set(eval_seeds(name))
+    for types, n, seed in plans:
+        shared = routes & set(scene_plan(types, n, seed))
+        if shared:
+            raise ValueError(f"suite {name}: {len(shared)} routes are training scenes of "
+                             f"plan (n={n}, seed={seed}), e.g. {sorted(shared)[0]}")
+
+
+__all__ = ["B2D_LITE_SEEDS", "EVAL_SEED_BASE", "Route", "SUITES", "check_held_out",
+           "eval_seeds", "get_suite"]
