@@ -747,7 +747,7 @@ class ClientView:
         traces = self.session.run()
         t1 = time.perf_counter()
         with self.lock:
-            if self.replay is not None:
+            if self.replay is not None or not self.running:  # replaying, or the tab closed
                 return
             self.traces = traces
             self.views = {n: sample_view(tr) for n, tr in traces.items()}
