@@ -334,7 +334,7 @@ def rollout(
     sel_rows = _row_flags(select_planners, N, G, dev)
     scorer_rows = _row_flags(ego_mode if torch.is_tensor(ego_mode) else ego_mode == "scorer",
                              N, G, dev)
-    pending_select = bool(sel_rows.any())
+    pending_select = bool(sel_rows.any()) and NR > 0  # nothing to choose without reactive slots
     if planner_override is not None:
         po = planner_override.to(dev)
         po = po if po.shape[0] == N else _rep(po, G)
