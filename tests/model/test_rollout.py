@@ -157,3 +157,21 @@ def test_qwen2_weights_from_a_local_folder(tmp_path, tiny_batch):
     bad = QWEN_TINY.__class__(**{**QWEN_TINY.__dict__, "qwen_path": str(tmp_path / "none")})
     with pytest.raises(MapleInputError, match="config.json"):
         tiny_model(bad)
+
+
+def test_no_reactive_slots_with_planner_selection(tiny_scenes):
+    """N_R = 0: selecting planners is a no-op (nothing to choose), GRPO sampling still runs."""
+    from dataclasses import replace
+
+    from maple.data.dataset import SceneWindowDataset, collate
+    from tests.model.conftest import TINY_DATA
+
+    data = replace(TINY_DATA, num_reactive=0)
+    ds = SceneWindowDataset(tiny_scenes, data)
+    batch = collate([ds[0], ds[len(ds) - 1]])
+    model = tiny_model(data=data)
+    tr = rollout(model, batch, policy="sample", group_size=2, select_planners=True,
+                 generator=torch.Generator().manual_seed(0)).validate()
+    assert tr.num_controlled == 1 and tr.planner.shape == (4, 1)
+    assert tr.selector_logits is None and torch.equal(tr.logp_planner, torch.zeros(4))
+    assert torch.isfinite(tr.logp).all()
