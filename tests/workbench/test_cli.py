@@ -108,8 +108,11 @@ def test_open_serves_the_web_viewer_on_localhost(tmp_path):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    # its own process group: the `rerun` entry point runs the viewer binary as a child, which
+    # must be stopped with it (a terminal's Ctrl-C reaches the whole group the same way)
     p = subprocess.Popen([str(BIN / "maple-workbench"), "open", str(out), "--port", str(port)],
-                         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
+                         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env,
+                         start_new_session=True)
     try:
         line = p.stdout.readline()
         assert f"http://127.0.0.1:{port}/" in line
@@ -121,8 +124,8 @@ def test_open_serves_the_web_viewer_on_localhost(tmp_path):
                 time.sleep(0.5)
         assert status == 200
     finally:
-        p.terminate()
+        os.killpg(p.pid, signal.SIGTERM)
         try:
             p.wait(10)
         except subprocess.TimeoutExpired:
-            p.kill()
+            os.killpg(p.pid, signal.SIGKILL)
