@@ -10,6 +10,13 @@ and the batch. Prints figures, then one line of JSON with every figure.
 
     .venv/bin/python benchmarks/bench_train.py [--batch 8 --rl-batch 4 --group 4 --steps 5]
     .venv/bin/python benchmarks/bench_train.py --only sft   # one stage, one JSON line
+    .venv/bin/python benchmarks/bench_train.py --threads 1 --base 23b33f3 --rounds 3
+
+``--base REV`` also measures the code of git revision REV (checked out into a temporary
+worktree, its own copy of this script run with that tree first on ``PYTHONPATH``), the two
+interleaved stage by stage for ``--rounds`` rounds, and reports ``*_speedup_vs_base``: the
+median over rounds of this code's samples/s over the base's, so that a slow patch of a shared
+machine hits both sides.
 """
 
 from __future__ import annotations
@@ -18,10 +25,13 @@ import argparse
 import json
 import os
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -49,6 +59,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     p.add_argument("--only", choices=STAGES, default=None,
                    help="measure one stage in this process (what the subprocesses run)")
+    p.add_argument("--stages", default=",".join(STAGES),
+                   help="comma-separated stages to measure (default: all three)")
+    p.add_argument("--base", default=None,
+                   help="a git revision to measure beside this code (interleaved rounds)")
+    p.add_argument("--rounds", type=int, default=3,
+                   help="with --base: interleaved rounds per stage (median of the ratios)")
     return p.parse_args(argv)
 
 
@@ -135,8 +151,8 @@ def run_stage(args: argparse.Namespace) -> dict:
     return out
 
 
-def child_argv(args: argparse.Namespace, stage: str) -> list[str]:
-    return [sys.executable, __file__, "--only", stage, "--batch", str(args.batch),
+def child_argv(args: argparse.Namespace, stage: str, script: str | None = None) -> list[str]:
+    return [sys.executable, script or __file__, "--only", stage, "--batch", str(args.batch),
             "--rl-batch", str(args.rl_batch), "--group", str(args.group),
             "--steps", str(args.steps), "--warmup", str(args.warmup),
             "--model-d", str(args.model_d), "--scenes", str(args.scenes),
@@ -157,29 +173,87 @@ def describe(r: dict) -> str:
             f"loss {r['loss_first']:.3f} -> {r['loss_last']:.3f}")
 
 
+def run_child(argv: list[str], stage: str, tree: Path | None = None) -> dict:
+    """One stage measured in a subprocess (``tree``: the checkout imported first)."""
+    env = dict(os.environ)
+    if tree is not None:
+        env["PYTHONPATH"] = str(tree) + os.pathsep + env.get("PYTHONPATH", "")
+    p = subprocess.run(argv, capture_output=True, text=True, env=env,
+                       cwd=str(tree) if tree is not None else None)
+    if p.returncode != 0:
+        sys.stderr.write(p.stdout + p.stderr)
+        raise SystemExit(f"stage {stage} failed (exit {p.returncode})"
+                         + (f" in the base tree {tree}" if tree is not None else ""))
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def base_tree(rev: str) -> Path:
+    """A temporary detached worktree of ``rev`` of this repository."""
+    repo = Path(__file__).resolve().parents[1]
+    tmp = Path(tempfile.mkdtemp(prefix="maple-base-"))
+    tree = tmp / "tree"
+    p = subprocess.run(["git", "-C", str(repo), "worktree", "add", "--detach", str(tree), rev],
+                       capture_output=True, text=True)
+    if p.returncode != 0:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise SystemExit(f"--base {rev}: git worktree add failed: {p.stderr.strip()}")
+    return tree
+
+
+def remove_tree(tree: Path) -> None:
+    repo = Path(__file__).resolve().parents[1]
+    subprocess.run(["git", "-C", str(repo), "worktree", "remove", "--force", str(tree)],
+                   capture_output=True, text=True)
+    shutil.rmtree(tree.parent, ignore_errors=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     if args.only:
         print(json.dumps(run_stage(args)))
         return 0
-    results = {}
+    stages = [s for s in args.stages.split(",") if s]
+    bad = set(stages) - set(STAGES)
+    if bad:
+        raise SystemExit(f"--stages: unknown {sorted(bad)} (valid: {', '.join(STAGES)})")
+    results: dict[str, dict] = {}
+    base: dict[str, dict] = {}
+    ratios: dict[str, list[float]] = {s: [] for s in stages}
     load_start = os.getloadavg()[0]
     t_start = time.perf_counter()
-    for stage in STAGES:
-        p = subprocess.run(child_argv(args, stage), capture_output=True, text=True)
-        if p.returncode != 0:
-            sys.stderr.write(p.stdout + p.stderr)
-            raise SystemExit(f"stage {stage} failed (exit {p.returncode})")
-        results[stage] = json.loads(p.stdout.strip().splitlines()[-1])
+    tree = base_tree(args.base) if args.base else None
+    try:
+        for stage in stages:
+            if tree is None:
+                results[stage] = run_child(child_argv(args, stage), stage)
+                continue
+            heads, bases = [], []
+            for _ in range(max(1, args.rounds)):
+                heads.append(run_child(child_argv(args, stage), stage))
+                script = str(tree / "benchmarks" / "bench_train.py")
+                bases.append(run_child(child_argv(args, stage, script), stage, tree))
+                ratios[stage].append(heads[-1]["samples_per_s"] / bases[-1]["samples_per_s"])
+            pick = lambda rs: sorted(rs, key=lambda r: r["step_ms"])[len(rs) // 2]  # noqa: E731
+            results[stage], base[stage] = pick(heads), pick(bases)
+    finally:
+        if tree is not None:
+            remove_tree(tree)
     wall = time.perf_counter() - t_start
     load_end = os.getloadavg()[0]
     cores = len(os.sched_getaffinity(0))
-    r0 = results["sft"]
+    r0 = results[stages[0]]
     print(f"model: compact backbone, d_model {args.model_d}, {r0['parameters'] / 1e6:.2f} M "
           f"parameters; torch threads {r0['threads']}; forward + backward + clip + AdamW; "
           f"each stage in a fresh subprocess ({wall:.0f} s in all)")
-    for stage in STAGES:
+    for stage in stages:
         print(describe(results[stage]))
+        if stage in base:
+            b = base[stage]
+            sp = statistics.median(ratios[stage])
+            print(f"{'':<9} base {args.base}: {b['step_ms']:.1f} ms/step, "
+                  f"{b['samples_per_s']:.2f} samples/s -> speed-up {sp:.2f}x (median of "
+                  f"{len(ratios[stage])} interleaved rounds: "
+                  f"{', '.join(f'{r:.2f}' for r in ratios[stage])})")
     print(f"load average {load_start:.2f} at the start, {load_end:.2f} at the end, "
           f"{cores} cores")
     if max(load_start, load_end) > cores and r0["threads"] > 1:
@@ -190,11 +264,18 @@ def main(argv: list[str] | None = None) -> int:
     flat = {"bench": "train", "d_model": args.model_d, "parameters": r0["parameters"],
             "threads": r0["threads"], "steps": args.steps, "wall_s": round(wall, 1),
             "loadavg_start": round(load_start, 2), "loadavg_end": round(load_end, 2),
-            "cores": cores}
+            "cores": cores, "base": args.base}
     for stage, r in results.items():
         for k, v in r.items():
             if k not in ("stage", "d_model", "parameters", "threads", "steps"):
                 flat[f"{stage}_{k}"] = v
+        if stage in base:
+            flat[f"{stage}_base_samples_per_s"] = base[stage]["samples_per_s"]
+            flat[f"{stage}_base_step_ms"] = base[stage]["step_ms"]
+            flat[f"{stage}_speedup_vs_base"] = round(statistics.median(ratios[stage]), 3)
+    for stage, key in (("sft", "sft_samples_per_s"), ("rl", "rl_scenes_per_s")):
+        if stage in results:
+            flat[key] = results[stage]["samples_per_s"]
     flat["pass"] = ok
     print(json.dumps(flat))
     return 0 if ok else 1

@@ -24,6 +24,7 @@ Everything is in the **ego frame at t** of each sample (metres, radians, m/s), l
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Literal
 
@@ -45,6 +46,7 @@ from maple.scene.types import DT
 Policy = Literal["teacher", "greedy", "sample"]
 Background = Literal["motion", "log"]
 EgoMode = Literal["command", "scorer"]
+EgoModes = Literal["all", "followed"]
 
 
 @dataclass
@@ -69,7 +71,8 @@ class RolloutTrace:
     ``ms_logits`` (N, A, R, M + 1), ``ts_logits`` (N, A, R, NUM_TS).
     Planning: ``planner`` (N, Nc) pool id driving each controlled slot (0 = P^e; -1 padding);
     ``plans`` (N, Nc, R, W, 2) the trajectory each controlled agent's planner decoded at each
-    frame; ``ego_modes`` (N, R, K, W, 2) all ego modes; ``ego_mode`` (N, R) the mode used;
+    frame; ``ego_modes`` (N, R, K, W, 2) all ego modes (K = 1, the followed mode only, from a
+    rollout with ``ego_modes="followed"``); ``ego_mode`` (N, R) the mode used;
     ``mode_logits`` (N, R, K) the ego mode scorer; ``selector_logits`` (N, N_R, N_P) or None;
     VAE ``mu_p``, ``logsig_p`` (N, Nc, R, L) prior and ``mu_q``, ``logsig_q`` posterior
     (None unless ``policy="teacher"``).
@@ -186,18 +189,29 @@ class RolloutTrace:
 # frames
 
 
-def to_local(p: Tensor, pose: Tensor) -> Tensor:
-    """Points ``p`` (..., W, 2) into the frames of poses ``pose`` (..., 3) [x, y, yaw]."""
-    c, s = torch.cos(pose[..., 2:3]), torch.sin(pose[..., 2:3])
+def heading(pose: Tensor) -> tuple[Tensor, Tensor]:
+    """``cos`` and ``sin`` (..., 1) of the yaw of poses ``pose`` (..., 3) [x, y, yaw]: what
+    :func:`to_local` / :func:`from_local` rotate by (computed once when reused)."""
+    yaw = pose[..., 2:3]
+    return torch.cos(yaw), torch.sin(yaw)
+
+
+def to_local(p: Tensor, pose: Tensor, cs: tuple[Tensor, Tensor] | None = None) -> Tensor:
+    """Points ``p`` (..., W, 2) into the frames of poses ``pose`` (..., 3) [x, y, yaw];
+    ``cs``: :func:`heading` of ``pose``, when the caller has it."""
+    c, s = heading(pose) if cs is None else cs
     d = p - pose[..., None, :2]
-    return torch.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], -1)
+    dx, dy = d.unbind(-1)
+    return torch.stack([c * dx + s * dy, c * dy - s * dx], -1)
 
 
-def from_local(p: Tensor, pose: Tensor) -> Tensor:
-    """Points ``p`` (..., W, 2) in the frames of ``pose`` (..., 3) back to the ego frame."""
-    c, s = torch.cos(pose[..., 2:3]), torch.sin(pose[..., 2:3])
-    return torch.stack([c * p[..., 0] - s * p[..., 1] + pose[..., None, 0],
-                        s * p[..., 0] + c * p[..., 1] + pose[..., None, 1]], -1)
+def from_local(p: Tensor, pose: Tensor, cs: tuple[Tensor, Tensor] | None = None) -> Tensor:
+    """Points ``p`` (..., W, 2) in the frames of ``pose`` (..., 3) back to the ego frame;
+    ``cs`` as in :func:`to_local`."""
+    c, s = heading(pose) if cs is None else cs
+    px, py = p.unbind(-1)
+    return torch.stack([c * px - s * py + pose[..., None, 0],
+                        s * px + c * py + pose[..., None, 1]], -1)
 
 
 def states_from_dyn(dyn: Tensor) -> Tensor:
@@ -206,31 +220,45 @@ def states_from_dyn(dyn: Tensor) -> Tensor:
     return torch.stack([dyn[..., 0], dyn[..., 1], yaw, dyn[..., 4], dyn[..., 5]], -1)
 
 
-def advance(states: Tensor, traj: Tensor, u: Tensor, step_s: Tensor,
+def advance(states: Tensor, traj: Tensor, u: Tensor | float, step_s: Tensor | float,
             min_step: float = 0.2) -> Tensor:
     """Next states (..., 5) from decoded trajectories ``traj`` (..., W, 2) (ego frame, starting
-    after ``states``), read ``u`` (N,) waypoint intervals ahead (rollout stride / waypoint
-    stride; linear interpolation, the last piece extended); heading from the displacement
-    (kept when it is shorter than ``min_step`` metres), speed = displacement / ``step_s``
-    (N,) seconds, acceleration from the speed change. ``...`` starts with N."""
+    after ``states``), read ``u`` waypoint intervals ahead (rollout stride / waypoint stride;
+    linear interpolation, the last piece extended); heading from the displacement (kept when
+    it is shorter than ``min_step`` metres), speed = displacement / ``step_s`` seconds,
+    acceleration from the speed change. ``u`` and ``step_s``: (N,) per row (``...`` starts with
+    N), or one number for every row."""
     W = traj.shape[-2]
-    pts = torch.cat([states[..., None, :2], traj], -2)  # (..., W + 1, 2)
-    shape = (-1,) + (1,) * (states.dim() - 2)
-    uu = u.view(shape).to(traj.dtype)
-    k = uu.floor().clamp(0, W - 1)
-    f = (uu - k)[..., None]
-    ki = k.long().expand(pts.shape[:-2])[..., None, None].expand(*pts.shape[:-2], 1, 2)
-    p0 = pts.gather(-2, ki).squeeze(-2)
-    p1 = pts.gather(-2, ki + 1).squeeze(-2)
-    pos = p0 + f * (p1 - p0)
-    disp = pos - states[..., :2]
-    # exact norm without autograd; with it, an epsilon keeps the gradient finite at zero
-    dist = disp.norm(dim=-1) if not disp.requires_grad else (disp.pow(2).sum(-1) + 1e-12).sqrt()
-    small = dist < min_step
-    dx = torch.where(small, torch.ones_like(dist), disp[..., 0])
-    dy = torch.where(small, torch.zeros_like(dist), disp[..., 1])
-    yaw = torch.where(small, states[..., 2], torch.atan2(dy, dx))
-    ss = step_s.view(shape).to(traj.dtype)
+    xy = states[..., :2]
+    if isinstance(u, int | float):
+        k = min(max(math.floor(u), 0), W - 1)
+        f = u - k
+        p0 = xy if k == 0 else traj[..., k - 1, :]
+        pos = p0 if f == 0 else p0 + f * (traj[..., k, :] - p0)
+        ss: Tensor | float = step_s
+    else:
+        pts = torch.cat([xy[..., None, :], traj], -2)  # (..., W + 1, 2)
+        shape = (-1,) + (1,) * (states.dim() - 2)
+        uu = u.view(shape).to(traj.dtype)
+        kk = uu.floor().clamp(0, W - 1)
+        ff = (uu - kk)[..., None]
+        ki = kk.long().expand(pts.shape[:-2])[..., None, None].expand(*pts.shape[:-2], 1, 2)
+        p0 = pts.gather(-2, ki).squeeze(-2)
+        p1 = pts.gather(-2, ki + 1).squeeze(-2)
+        pos = p0 + ff * (p1 - p0)
+        ss = step_s.view(shape).to(traj.dtype)
+    disp = pos - xy
+    dx, dy = disp.unbind(-1)
+    if disp.requires_grad:
+        # an epsilon keeps the norm's gradient finite at zero; atan2 never sees (0, 0)
+        dist = (dx * dx + dy * dy + 1e-12).sqrt()
+        small = dist < min_step
+        yaw = torch.where(small, states[..., 2], torch.atan2(
+            torch.where(small, torch.zeros_like(dy), dy),
+            torch.where(small, torch.ones_like(dx), dx)))
+    else:
+        dist = torch.linalg.vector_norm(disp, dim=-1)
+        yaw = torch.where(dist < min_step, states[..., 2], torch.atan2(dy, dx))
     speed = dist / ss
     accel = (speed - states[..., 3]) / ss
     return torch.stack([pos[..., 0], pos[..., 1], yaw, speed, accel], -1)
@@ -252,8 +280,128 @@ def _row_flags(flag: bool | Tensor, N: int, G: int, dev: torch.device) -> Tensor
     raise ValueError(f"per-row flags: expected {G} or {N} values, got {f.shape[0]}")
 
 
+def _uniform(t: Tensor) -> Tensor | float:
+    """``t`` (N,) as one number when every row holds the same value (one host sync, before
+    the rollout's loop), else unchanged."""
+    first = float(t[0])
+    return first if bool((t == first).all()) else t
+
+
 def planner_names(num_planners: int) -> list[str]:
     return ["ego"] + [f"planner_{i}" for i in range(1, num_planners + 1)]
+
+
+# ------------------------------------------------------------------------------------------
+# one frame
+
+
+@dataclass
+class FrameSetup:
+    """What a rollout's frames share (built once by :func:`rollout`): options, the planner
+    index tables, the decoder's folded weights, the map keys of the state head, and the
+    per-row constants. Shapes as in :class:`RolloutTrace` (N rows)."""
+
+    policy: str
+    background: str
+    sample_posterior: bool
+    scorer: bool  # some rows draw the ego mode from the scorer
+    scorer_rows: Tensor  # (N,) bool
+    rows: object  # maple.model.planner.PlannerRows
+    gru: object  # maple.model.planner.GRUWeights
+    map_tokens: Tensor
+    map_keys: Tensor
+    map_mask: Tensor
+    mask: Tensor  # (N, A)
+    static: Tensor  # (N, A, D)
+    wp: Tensor  # (N, 1, W, 2): waypoint times along +x, the constant-velocity anchor per m/s
+    u: Tensor | float
+    step_s: Tensor | float
+    generator: torch.Generator | None
+
+
+def decode_frame(model, fs: FrameSetup, z: Tensor, states: Tensor, commands: Tensor,
+                 future: Tensor | None, future_valid: Tensor,
+                 latents: Tensor | None, ego_mode: Tensor | None,
+                 motion_mode: Tensor | None, log_states: Tensor | None,
+                 log_valid: Tensor | None) -> dict[str, Tensor]:
+    """Decodes frame d's tokens ``z`` (N, A, D) at ``states`` (N, A, 5) and advances to frame
+    d + 1. Per-frame inputs: ``commands`` (N,) navigation command, ``future`` (N, Nc, W, 2)
+    logged future of the controlled agents (ego frame at t; teacher only) with
+    ``future_valid`` (N, Nc, W); replayed actions ``latents`` (N, Nc, L), ``ego_mode`` (N,),
+    ``motion_mode`` (N, A) (None: choose them); the background's logged states at d + 1
+    ``log_states`` (N, A - Nc, 5) and ``log_valid`` (N, A - Nc) (``background="log"``).
+
+    Returns the frame's record (keys as in the rollout's loop) plus ``next_states``,
+    ``next_valid`` and ``next_x`` (the next frame's states, validity and input tokens).
+    """
+    cfg = model.cfg
+    pool = model.planner_pool
+    N, A = fs.mask.shape
+    Nc = fs.rows.num_controlled
+    K = cfg.ego_modes
+    pose = states[..., :3]
+    cs = heading(pose)  # (N, A, 1) each
+    base = states[..., 3, None, None] * fs.wp  # (N, A, W, 2) constant velocity, own frame
+    dyn, ms, ts = model.state_head(z, fs.map_tokens, fs.map_mask, keys=fs.map_keys)
+    # the ego's mode: its navigation command's, or the scorer's where asked
+    mlog = model.mode_scorer(z[:, 0])  # (N, K)
+    mode = (commands - 1).clamp(0, K - 1)
+    logp_mode = torch.zeros_like(mlog[:, 0])
+    if fs.scorer:
+        if ego_mode is not None:
+            drawn = ego_mode
+        elif fs.policy == "sample":
+            drawn = torch.multinomial(mlog.softmax(-1), 1, generator=fs.generator)[:, 0]
+        else:
+            drawn = mlog.argmax(-1)
+        mode = torch.where(fs.scorer_rows, drawn, mode)
+        if fs.policy == "sample":
+            lsm = mlog.log_softmax(-1)
+            logp_mode = lsm.gather(1, mode[:, None])[:, 0] * fs.scorer_rows
+    # every controlled agent's planner in one grouped pass
+    csc = (cs[0][:, :Nc], cs[1][:, :Nc])
+    tgt = None if future is None else to_local(future, pose[:, :Nc], csc)
+    po = pool(z[:, :Nc], fs.rows, tgt, future_valid, _LATENT[fs.policy], fs.generator,
+              cfg.pos_scale, z_given=latents, sample=fs.sample_posterior, base=base[:, :Nc],
+              need_logp=fs.policy == "sample", gru=fs.gru, ego_mode=mode)
+    ego_all = from_local(po.ego, pose[:, 0, None], (cs[0][:, :1], cs[1][:, :1]))  # (N, E, W, 2)
+    if ego_all.shape[1] == 1:  # only the followed mode was decoded
+        ego_plan = ego_all
+    else:
+        ego_plan = ego_all.gather(1, mode[:, None, None, None].expand(-1, 1, *ego_all.shape[2:]))
+    r_plan = from_local(po.traj, pose[:, 1:Nc], (cs[0][:, 1:Nc], cs[1][:, 1:Nc]))
+    plans = torch.cat([ego_plan, r_plan], 1)  # (N, Nc, W, 2)
+    if fs.policy == "sample":
+        logp = po.logp_z[:, 0] + (po.logp_z[:, 1:] * fs.mask[:, 1:Nc]).sum(-1)
+    else:
+        logp = torch.zeros_like(logp_mode)
+    # motion head (every slot; followed by the background agents)
+    mot_local, mot_logits = model.motion_head(z)  # (N, A, Km, W, 2), (N, A, Km)
+    Km, W = mot_local.shape[2:4]
+    mot = from_local((mot_local + base[:, :, None]).flatten(2, 3), pose, cs)
+    mot = mot.view(N, A, Km, W, 2)
+    mot_mode = mot_logits.argmax(-1) if motion_mode is None else motion_mode
+    # advance to frame d + 1 and feed the decoded states back
+    bg = mot[:, Nc:].gather(2, mot_mode[:, Nc:, None, None, None].expand(
+        -1, -1, 1, W, 2))[:, :, 0]  # (N, A - Nc, W, 2)
+    nxt = advance(states, torch.cat([plans, bg], 1), fs.u, fs.step_s, cfg.min_heading_step)
+    valid = fs.mask
+    if log_states is not None:
+        lv = log_valid
+        nxt = torch.cat([nxt[:, :Nc], torch.where(lv[..., None], log_states, nxt[:, Nc:])], 1)
+        valid = torch.cat([fs.mask[:, :Nc], lv & fs.mask[:, Nc:]], 1)
+    nxt = nxt * valid[..., None]
+    return {
+        "tokens": z, "dyn": dyn, "ms": ms, "ts": ts, "plans": plans, "ego_modes": ego_all,
+        "ego_mode": mode, "mode_logits": mlog, "mu_p": po.mu_p, "ls_p": po.logsig_p,
+        "mu_q": po.mu_q, "ls_q": po.logsig_q, "latents": po.z, "motion": mot,
+        "motion_logits": mot_logits, "motion_mode": mot_mode, "logp": logp,
+        "logp_mode": logp_mode, "next_states": nxt, "next_valid": valid,
+        "next_x": model.agents.feed(z, dyn_from_states(nxt), fs.static),
+    }
+
+
+_LATENT = {"teacher": "posterior", "greedy": "prior_mean", "sample": "prior_sample"}
 
 
 # ------------------------------------------------------------------------------------------
@@ -276,6 +424,8 @@ def rollout(
     generator: torch.Generator | None = None,
     replay: RolloutTrace | None = None,
     sample_posterior: bool = True,
+    ego_modes: EgoModes = "all",
+    compiled: bool = False,
 ) -> RolloutTrace:
     """Rolls ``batch`` forward ``horizon`` steps (default: the batch's T) in latent space.
 
@@ -295,36 +445,47 @@ def rollout(
     modes) are taken again instead of drawn, so that their log-probabilities are re-evaluated
     under the current parameters (GRPO inner iterations, the KL to a reference policy).
     ``sample_posterior``: with ``policy="teacher"`` in training mode, draw the posterior
-    latents (the VAE's reparameterised sample) rather than take their means.
+    latents (the VAE's reparameterised sample) rather than take their means. ``ego_modes``:
+    decode ``"all"`` the ego planner's modes at every frame (``ego_modes`` of the trace has
+    K of them), or only the ``"followed"`` one (K = 1 there; what training needs: the other
+    modes neither drive nor get a loss). ``compiled``:
+    run each frame's transition and decoding through ``torch.compile`` (:mod:`maple.compile`;
+    the same computation, compiled once per model and option set; eager is the reference).
     """
     T = batch.rollout_steps.shape[1] - 1 if horizon is None else int(horizon)
     if T < 0 or T > batch.rollout_steps.shape[1] - 1:
         raise ValueError(f"horizon {T} outside 0..{batch.rollout_steps.shape[1] - 1}")
+    if policy not in _LATENT:
+        raise ValueError(f"unknown policy {policy!r} (teacher, greedy or sample)")
+    if ego_modes not in ("all", "followed"):
+        raise ValueError(f"unknown ego_modes {ego_modes!r} (all or followed)")
     G = int(group_size)
-    cfg = model.cfg
     NR, NP = batch.num_reactive, model.num_planners
     Nc = 1 + NR
     ctx = model.encode(batch)
     aux = model.aux_heads(ctx)
-    cache = model.repeat_cache(ctx.cache, G)
     rep = lambda t: _rep(t, G)  # noqa: E731
     mask = rep(ctx.agent_mask)  # (N, A)
+    cache = model.backbone.begin_steps(model.repeat_cache(ctx.cache, G), mask)
     static = rep(ctx.static)
     x = rep(ctx.queries)
     map_tokens, map_mask = rep(ctx.map_tokens), rep(ctx.map_mask)
     N, A = mask.shape
     dev = mask.device
-    future = rep(batch.future)[..., :2]  # (N, A, R, W, 2)
-    future_valid = rep(batch.future_valid)
+    teacher = policy == "teacher"
+    future = rep(batch.future[:, :Nc, ..., :2]) if teacher else None  # (N, Nc, R, W, 2)
+    future_valid = rep(batch.future_valid[:, :Nc])
     commands = rep(batch.commands)
     stride = rep(batch.stride).to(torch.float32)
     wstride = rep(batch.waypoint_stride).to(torch.float32)
     step_s = stride * DT
-    u = stride / wstride
     W = batch.future.shape[3]
     wp_t = torch.arange(1, W + 1, device=dev, dtype=torch.float32)[None] * (wstride * DT)[:, None]
+    wp = torch.stack([wp_t, torch.zeros_like(wp_t)], -1)[:, None]  # (N, 1, W, 2)
     states = states_from_dyn(rep(batch.perceived)) * mask[..., None]  # (N, A, 5) frame 0
-    log_states, log_valid = rep(batch.rollout), rep(batch.rollout_valid)
+    log_states = log_valid = None
+    if background == "log":
+        log_states, log_valid = rep(batch.rollout[:, Nc:]), rep(batch.rollout_valid[:, Nc:])
 
     # planner assignment of the reactive slots (pool ids 1..N_P)
     planner = torch.zeros(N, Nc, dtype=torch.int64, device=dev)
@@ -342,120 +503,60 @@ def rollout(
             raise ValueError(f"planner_override: pool ids must be 1..{NP} or -1")
         planner[:, 1:] = torch.where((po > 0) & mask[:, 1:Nc], po, planner[:, 1:])
 
-    rec: dict[str, list] = {k: [] for k in (
-        "tokens", "states", "valid", "dyn", "ms", "ts", "plans", "ego_modes", "ego_mode",
-        "mode_logits", "mu_p", "ls_p", "mu_q", "ls_q", "motion", "motion_logits",
-        "motion_mode", "logp", "logp_mode", "latents")}
-    valid = mask.clone()
-    latent = {"teacher": "posterior", "greedy": "prior_mean", "sample": "prior_sample"}[policy]
-    ar = torch.arange(N, device=dev)
-    pending_scorer = bool(scorer_rows.any())
+    fs = FrameSetup(
+        policy=policy, background=background, sample_posterior=sample_posterior,
+        scorer=bool(scorer_rows.any()), scorer_rows=scorer_rows, rows=None,
+        gru=model.planner_pool.gru_weights(), map_tokens=map_tokens,
+        map_keys=model.state_head.map_keys(map_tokens), map_mask=map_mask, mask=mask,
+        static=static, wp=wp, u=_uniform(stride / wstride), step_s=_uniform(step_s),
+        generator=generator)
+    transition, decode = model.transition, decode_frame
+    if compiled:
+        from maple.compile import compiled_frame
+
+        transition, decode = compiled_frame(model)
+    rec: dict[str, list] = {}
+    valid = mask
     for d in range(T + 1):
-        z = model.transition(x, mask, cache)  # (N, A, D)
+        z = transition(x, mask, cache)  # (N, A, D)
         if pending_select:
             selector_logits = model.selector(z[:, 1:Nc])  # (N, NR, NP)
-            dist = torch.distributions.Categorical(logits=selector_logits)
+            lsm = selector_logits.log_softmax(-1)
             if replay is not None:
                 choice = (replay.planner[:, 1:] - 1).clamp(min=0)
             elif policy == "sample":
-                choice = dist.sample()
+                choice = torch.multinomial(lsm.exp().flatten(0, 1), 1,
+                                           generator=generator).view(N, NR)
             else:
                 choice = selector_logits.argmax(-1)
-            lp = dist.log_prob(choice) * (mask[:, 1:Nc] & sel_rows[:, None])
+            lp = lsm.gather(-1, choice[..., None])[..., 0] * (mask[:, 1:Nc] & sel_rows[:, None])
             logp_planner = lp.sum(-1)
             planner[:, 1:] = torch.where(sel_rows[:, None],
                                          torch.where(mask[:, 1:Nc], choice + 1, -1),
                                          planner[:, 1:])
             pending_select = False
-        pose = states[..., :3]
-        # constant-velocity anchor of every agent in its own frame: (N, A, W, 2)
-        base = torch.stack([states[..., 3:4] * wp_t[:, None, :],
-                            torch.zeros_like(wp_t[:, None, :]).expand(N, A, -1)], -1)
-        # state head
-        dyn, ms, ts = model.state_head(z, map_tokens, map_mask)
-        # ego planner
-        tgt = to_local(future[:, :, d], pose) if policy == "teacher" else None
-        tv = future_valid[:, :, d]
-        given = None if replay is None else replay.latents[:, :, d]
-        eo = model.ego_planner(z[:, 0], torch.zeros(N, dtype=torch.int64, device=dev),
-                               None if tgt is None else tgt[:, 0], tv[:, 0], latent,
-                               generator, cfg.pos_scale,
-                               z_given=None if given is None else given[:, 0],
-                               sample=sample_posterior, base=base[:, 0])
-        ego_all = from_local(eo.traj, pose[:, 0, None])  # (N, K, W, 2)
-        mlog = model.mode_scorer(z[:, 0])  # (N, K)
-        logp = eo.logp_z if policy == "sample" else torch.zeros(N, device=dev)
-        logp_mode = torch.zeros(N, device=dev)
-        mode = (commands[:, d] - 1).clamp(0, cfg.ego_modes - 1)
-        if pending_scorer:
-            mdist = torch.distributions.Categorical(logits=mlog)
-            if replay is not None:
-                drawn = replay.ego_mode[:, d]
-            else:
-                drawn = mdist.sample() if policy == "sample" else mlog.argmax(-1)
-            mode = torch.where(scorer_rows, drawn, mode)
-            if policy == "sample":
-                logp_mode = mdist.log_prob(mode) * scorer_rows
-        ego_plan = ego_all[ar, mode]  # (N, W, 2)
-        # reactive planners
-        if NR > 0:
-            hz = z[:, 1:Nc].reshape(N * NR, -1)
-            pid = (planner[:, 1:].clamp(min=1) - 1).reshape(-1)
-            ro = model.planners(hz, pid, None if tgt is None else tgt[:, 1:Nc].flatten(0, 1),
-                                tv[:, 1:Nc].flatten(0, 1), latent, generator, cfg.pos_scale,
-                                z_given=None if given is None else given[:, 1:].flatten(0, 1),
-                                sample=sample_posterior, base=base[:, 1:Nc].flatten(0, 1))
-            r_plan = from_local(ro.traj[:, 0].view(N, NR, *ro.traj.shape[2:]), pose[:, 1:Nc])
-            if policy == "sample":
-                logp = logp + (ro.logp_z.view(N, NR) * mask[:, 1:Nc]).sum(-1)
-            r_vae = [t.view(N, NR, -1) if t is not None else None
-                     for t in (ro.mu_p, ro.logsig_p, ro.mu_q, ro.logsig_q, ro.z)]
-        else:
-            r_plan = ego_plan.new_zeros(N, 0, *ego_plan.shape[1:])
-            e0 = eo.mu_p.new_zeros(N, 0, eo.mu_p.shape[-1])
-            r_vae = [e0, e0] + ([e0, e0] if tgt is not None else [None, None]) + [e0]
-        plans = torch.cat([ego_plan[:, None], r_plan], 1)  # (N, Nc, W, 2)
-        # motion head (every slot; followed by background agents)
-        mot_local, mot_logits = model.motion_head(z)  # (N, A, Km, W, 2), (N, A, Km)
-        mot_local = mot_local + base[:, :, None]
-        mot = from_local(mot_local.flatten(2, 3), pose).unflatten(2, mot_local.shape[2:4])
-        mot_mode = mot_logits.argmax(-1) if replay is None else replay.motion_mode[:, :, d]
-        # record
-        rec["tokens"].append(z)
-        rec["states"].append(states)
-        rec["valid"].append(valid)
-        rec["dyn"].append(dyn)
-        rec["ms"].append(ms)
-        rec["ts"].append(ts)
-        rec["plans"].append(plans)
-        rec["ego_modes"].append(ego_all)
-        rec["ego_mode"].append(mode)
-        rec["mode_logits"].append(mlog)
-        rec["mu_p"].append(torch.cat([eo.mu_p[:, None], r_vae[0]], 1))
-        rec["ls_p"].append(torch.cat([eo.logsig_p[:, None], r_vae[1]], 1))
-        if tgt is not None:
-            rec["mu_q"].append(torch.cat([eo.mu_q[:, None], r_vae[2]], 1))
-            rec["ls_q"].append(torch.cat([eo.logsig_q[:, None], r_vae[3]], 1))
-        rec["latents"].append(torch.cat([eo.z[:, None], r_vae[4]], 1))
-        rec["motion"].append(mot)
-        rec["motion_logits"].append(mot_logits)
-        rec["motion_mode"].append(mot_mode)
-        rec["logp"].append(logp if d < T else torch.zeros_like(logp))
-        rec["logp_mode"].append(logp_mode if d < T else torch.zeros_like(logp_mode))
-        if d == T:
+        if fs.rows is None:
+            pid = torch.cat([planner[:, :1], planner[:, 1:].clamp(min=1)], 1)
+            fs.rows = model.planner_pool.rows(pid, all_ego_modes=ego_modes == "all")
+        last = d == T
+        out = decode(
+            model, fs, z, states, commands[:, d],
+            None if future is None else future[:, :, d], future_valid[:, :, d],
+            None if replay is None else replay.latents[:, :, d],
+            None if replay is None or not fs.scorer else replay.ego_mode[:, d],
+            None if replay is None else replay.motion_mode[:, :, d],
+            None if log_states is None or last else log_states[:, :, d + 1],
+            None if log_valid is None or last else log_valid[:, :, d + 1])
+        out["states"], out["valid"] = states, valid
+        if last:
+            out["logp"] = torch.zeros_like(out["logp"])
+            out["logp_mode"] = torch.zeros_like(out["logp_mode"])
+        for k, v in out.items():
+            if v is not None and not k.startswith("next_"):
+                rec.setdefault(k, []).append(v)
+        if last:
             break
-        # advance to frame d + 1 and feed the decoded states back
-        bg_traj = mot.gather(2, mot_mode[:, :, None, None, None].expand(
-            -1, -1, 1, *mot.shape[3:])).squeeze(2)  # (N, A, W, 2)
-        traj = torch.cat([plans, bg_traj[:, Nc:]], 1)
-        nxt = advance(states, traj, u, step_s, cfg.min_heading_step)
-        if background == "log":
-            lv = log_valid[:, Nc:, d + 1]
-            nxt = torch.cat([nxt[:, :Nc], torch.where(lv[..., None], log_states[:, Nc:, d + 1],
-                                                      nxt[:, Nc:])], 1)
-            valid = torch.cat([mask[:, :Nc], lv & mask[:, Nc:]], 1)
-        states = nxt * valid[..., None]
-        x = model.agents.feed(z, dyn_from_states(states), static)
+        states, valid, x = out["next_states"], out["next_valid"], out["next_x"]
 
     st = lambda k, dim=1: torch.stack(rec[k], dim)  # noqa: E731
     states_all = st("states", 2)
@@ -477,8 +578,8 @@ def rollout(
         ts_logits=st("ts", 2), planner=planner, plans=st("plans", 2),
         ego_modes=st("ego_modes"), ego_mode=st("ego_mode"), mode_logits=st("mode_logits"),
         selector_logits=selector_logits, mu_p=st("mu_p", 2), logsig_p=st("ls_p", 2),
-        mu_q=st("mu_q", 2) if rec["mu_q"] else None,
-        logsig_q=st("ls_q", 2) if rec["ls_q"] else None,
+        mu_q=st("mu_q", 2) if "mu_q" in rec else None,
+        logsig_q=st("ls_q", 2) if "ls_q" in rec else None,
         motion=st("motion", 2), motion_logits=st("motion_logits", 2),
         motion_mode=st("motion_mode", 2), logp=logp_all, step_mask=step_mask,
         logp_latent=logp_latent, logp_mode=logp_mode, logp_planner=logp_planner,

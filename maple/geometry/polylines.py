@@ -82,23 +82,27 @@ def project_to_polyline(
     # Where a polyline has no non-degenerate valid segment, fall back to its valid ones.
     usable = torch.where(usable.any(-1, keepdim=True), usable, seg_valid)
 
-    rel = points[..., None, :] - start  # (*BC, S, 2)
-    t = safe_div((rel * seg).sum(-1), seg_len2).clamp(0.0, 1.0)  # (*BC, S)
-    offset = rel - t[..., None] * seg  # from the nearest point on each segment to the point
-    dist2 = (offset * offset).sum(-1)
-    dist2 = torch.where(usable, dist2, torch.full_like(dist2, math.inf))
-    k = dist2.argmin(-1, keepdim=True)  # (*BC, 1)
-    found = torch.isfinite(dist2.gather(-1, k)[..., 0])
-
+    # The nearest segment is searched without autograd (nothing of the (*BC, S) search is kept
+    # for the backward pass); the outputs are then computed on that segment alone, with the
+    # same arithmetic, so values are unchanged and gradients flow through the picked segment.
+    with torch.no_grad():
+        rel = points[..., None, :] - start  # (*BC, S, 2)
+        t = safe_div((rel * seg).sum(-1), seg_len2).clamp(0.0, 1.0)  # (*BC, S)
+        offset = rel - t[..., None] * seg  # from the nearest point on each segment to the point
+        dist2 = (offset * offset).sum(-1)
+        dist2 = torch.where(usable, dist2, torch.full_like(dist2, math.inf))
+        k = dist2.argmin(-1, keepdim=True)  # (*BC, 1)
+        found = torch.isfinite(dist2.gather(-1, k)[..., 0])
     shape = dist2.shape[:-1]
 
     def pick(x: Tensor) -> Tensor:  # (*C or *BC, S) -> (*BC,)
         return x.expand(*shape, x.shape[-1]).gather(-1, k)[..., 0]
 
-    t_k = pick(t)
     seg_x, seg_y = pick(seg[..., 0]), pick(seg[..., 1])
-    off_x, off_y = pick(offset[..., 0]), pick(offset[..., 1])
-    rel_x, rel_y = pick(rel[..., 0]), pick(rel[..., 1])
+    rel_x = points[..., 0].expand(shape) - pick(start[..., 0])
+    rel_y = points[..., 1].expand(shape) - pick(start[..., 1])
+    t_k = safe_div(rel_x * seg_x + rel_y * seg_y, pick(seg_len2)).clamp(0.0, 1.0)
+    off_x, off_y = rel_x - t_k * seg_x, rel_y - t_k * seg_y
     distance = safe_norm(torch.stack([off_x, off_y], -1))
     cross = seg_x * rel_y - seg_y * rel_x  # > 0: left of the segment's line
     lateral = torch.where(cross >= 0, distance, -distance)

@@ -274,8 +274,10 @@ def motion_loss(
 ) -> dict[str, Tensor]:
     """Multi-modal motion loss, winner-take-all: L_mot = L_mcls + L_mreg.
 
-    Shapes: ``traj`` (N, K, W, 2) K predicted modes of W waypoints; ``mode_logits`` (N, K);
-    ``gt`` (N, W, 2); ``gt_valid`` (N, W) bool. (Flatten any leading axes into N.)
+    Shapes: ``traj`` (..., N, K, W, 2) K predicted modes of W waypoints; ``mode_logits``
+    (..., N, K); ``gt`` (..., N, W, 2); ``gt_valid`` (..., N, W) bool. Leading axes ``...``
+    (e.g. rollout frames) are kept: every term is reduced over N (and W) separately for each
+    leading index, so the terms have shape (...) (scalars without leading axes).
 
     The best mode of a row is the one of least masked ADE (mean L2 over its valid
     waypoints; ties to the first). ``"mot/cls"``: softmax focal (gamma = cfg.focal_gamma) of
@@ -284,29 +286,37 @@ def motion_loss(
     ignored. ``"mot"`` = mot_cls_weight * cls + mot_reg_weight * reg. Diagnostics (detached):
     ``"mot/min_ade"`` (mean best-mode ADE over valid rows), ``"mot/count"`` (valid rows).
     """
-    N, K, W, _ = traj.shape
-    if mode_logits.shape != (N, K) or gt.shape != (N, W, 2) or gt_valid.shape != (N, W):
-        raise ValueError("motion_loss shapes: traj (N, K, W, 2), mode_logits (N, K), gt (N, W, 2), "
-                         f"gt_valid (N, W); got {tuple(traj.shape)}, {tuple(mode_logits.shape)}, "
-                         f"{tuple(gt.shape)}, {tuple(gt_valid.shape)}")
+    *lead, N, K, W, _ = traj.shape
+    lead = tuple(lead)
+    if (mode_logits.shape != (*lead, N, K) or gt.shape != (*lead, N, W, 2)
+            or gt_valid.shape != (*lead, N, W)):
+        raise ValueError("motion_loss shapes: traj (..., N, K, W, 2), mode_logits (..., N, K), "
+                         f"gt (..., N, W, 2), gt_valid (..., N, W); got {tuple(traj.shape)}, "
+                         f"{tuple(mode_logits.shape)}, {tuple(gt.shape)}, "
+                         f"{tuple(gt_valid.shape)}")
     valid = gt_valid.to(torch.bool)
-    row_ok = valid.any(-1)  # (N,)
+    row_ok = valid.any(-1)  # (..., N)
     gt = torch.where(valid[..., None], gt, torch.zeros_like(gt))
     with torch.no_grad():
-        dist = (traj.detach() - gt[:, None]).norm(dim=-1)  # (N, K, W)
-        ade = (dist * valid[:, None]).sum(-1) / valid.sum(-1, keepdim=True).clamp(min=1)
-        best = ade.argmin(-1)  # (N,)
+        dist = (traj.detach() - gt[..., None, :, :]).norm(dim=-1)  # (..., N, K, W)
+        ade = (dist * valid[..., None, :]).sum(-1) / valid.sum(-1, keepdim=True).clamp(min=1)
+        best = ade.argmin(-1)  # (..., N)
     target = torch.where(row_ok, best, torch.full_like(best, -100))
-    cls = softmax_focal_loss(mode_logits, target, gamma=cfg.focal_gamma)
-    best_traj = traj[torch.arange(N, device=traj.device), best]  # (N, W, 2)
-    reg = masked_mean((best_traj - gt).abs().sum(-1), valid)
-    min_ade = masked_mean(ade.gather(-1, best[:, None])[:, 0], row_ok)
+    rows = row_ok.sum(-1).clamp(min=1).to(traj.dtype)
+    cls = softmax_focal_loss(mode_logits, target, gamma=cfg.focal_gamma,
+                             reduction="none").sum(-1) / rows
+    best_traj = traj.gather(-3, best[..., None, None, None].expand(*best.shape, 1, W, 2))
+    l1 = (best_traj[..., 0, :, :] - gt).abs().sum(-1)  # (..., N, W)
+    reg = (torch.where(valid, l1, torch.zeros_like(l1)).sum((-1, -2))
+           / valid.sum((-1, -2)).clamp(min=1).to(traj.dtype))
+    best_ade = ade.gather(-1, best[..., None])[..., 0]
+    min_ade = torch.where(row_ok, best_ade, torch.zeros_like(best_ade)).sum(-1) / rows
     return {
         "mot/cls": cls,
         "mot/reg": reg,
         "mot": cfg.mot_cls_weight * cls + cfg.mot_reg_weight * reg,
         "mot/min_ade": min_ade.detach(),
-        "mot/count": row_ok.sum().to(traj.dtype),
+        "mot/count": row_ok.sum(-1).to(traj.dtype),
     }
 
 

@@ -11,6 +11,10 @@ Interface (both implementations):
   transition ``z_{t+1} = f(z_t, context)`` of the paper).
 - ``repeat_cache(cache, n)``: the cache repeated ``n`` times per sample along the batch axis
   (GRPO groups share their scene's prefix, encoded once).
+- ``begin_steps(cache, mask) -> cache``: the cache prepared for a rollout's steps with agent
+  mask ``mask`` (B, A): what does not change between steps (the attention mask; without
+  gradients, key / value buffers with room for the agents) is built once; ``step`` accepts the
+  plain or the prepared cache.
 
 Compact: agent tokens of a step attend to each other bidirectionally. Qwen2: Hugging Face's
 causal mask applies inside the step too (slot order ego, reactive, background), which is the
@@ -44,6 +48,24 @@ class PrefixCache:
         return int(self.mask.shape[1])
 
 
+@dataclass
+class StepCache:
+    """A compact-backbone prefix cache prepared for the steps of one rollout
+    (:meth:`CompactBackbone.begin_steps`): ``agent_mask`` (B, A) of the step tokens,
+    ``allowed`` (B, 1, 1, L + A) the attention mask (the same for every query),
+    ``buffers`` per layer (keys, values) (B, heads, L + A, d_head) with the prefix in front
+    (None when gradients are on)."""
+
+    prefix: PrefixCache
+    agent_mask: Tensor
+    allowed: Tensor
+    buffers: list[tuple[Tensor, Tensor]] | None
+
+    @property
+    def length(self) -> int:
+        return self.prefix.length
+
+
 class Block(nn.Module):
     """Pre-norm transformer block with multi-head self-attention (optionally against a cached
     prefix) and a GELU MLP."""
@@ -57,27 +79,43 @@ class Block(nn.Module):
         self.norm2 = nn.LayerNorm(D)
         self.ff = nn.Sequential(nn.Linear(D, cfg.mlp_ratio * D), nn.GELU(),
                                 nn.Linear(cfg.mlp_ratio * D, D))
-        self.drop = nn.Dropout(cfg.dropout)
+        # no dropout op at all when it is off (one dispatch less per use)
+        self.drop = nn.Dropout(cfg.dropout) if cfg.dropout > 0 else nn.Identity()
         self.p_drop = cfg.dropout
 
-    def _heads(self, x: Tensor) -> Tensor:
+    def _qkv(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Queries, keys and values (B, h, N, dh) of ``x`` (B, N, D)."""
         B, N, D = x.shape
-        return x.view(B, N, self.h, D // self.h).transpose(1, 2)  # (B, h, N, dh)
+        qkv = self.qkv(self.norm1(x)).view(B, N, 3, self.h, D // self.h).permute(2, 0, 3, 1, 4)
+        return qkv.unbind(0)
+
+    def _finish(self, x: Tensor, a: Tensor) -> Tensor:
+        B, _, N, _ = a.shape
+        x = x + self.drop(self.proj(a.transpose(1, 2).reshape(B, N, -1)))
+        return x + self.drop(self.ff(self.norm2(x)))
 
     def forward(self, x: Tensor, allowed: Tensor, past: tuple[Tensor, Tensor] | None = None
                 ) -> tuple[Tensor, Tensor, Tensor]:
         """``x`` (B, N, D); ``allowed`` (B, 1, N, N_past + N) bool (True: may attend).
         Returns the output and this block's keys and values for ``x``."""
-        q, k, v = self.qkv(self.norm1(x)).chunk(3, dim=-1)
-        q, k, v = self._heads(q), self._heads(k), self._heads(v)
+        q, k, v = self._qkv(x)
         kk, vv = (k, v) if past is None else (torch.cat([past[0], k], 2),
                                               torch.cat([past[1], v], 2))
         a = F.scaled_dot_product_attention(q, kk, vv, attn_mask=allowed,
                                            dropout_p=self.p_drop if self.training else 0.0)
-        B, _, N, _ = a.shape
-        x = x + self.drop(self.proj(a.transpose(1, 2).reshape(B, N, -1)))
-        x = x + self.drop(self.ff(self.norm2(x)))
-        return x, k, v
+        return self._finish(x, a), k, v
+
+    def step_into(self, x: Tensor, allowed: Tensor, kbuf: Tensor, vbuf: Tensor) -> Tensor:
+        """``forward`` against a cached prefix held in preallocated ``kbuf`` / ``vbuf`` (B, h,
+        L + N, dh) whose last N rows receive this step's keys and values (no gradients: the
+        buffers are written in place)."""
+        q, k, v = self._qkv(x)
+        n = x.shape[1]
+        kbuf[:, :, -n:] = k
+        vbuf[:, :, -n:] = v
+        a = F.scaled_dot_product_attention(q, kbuf, vbuf, attn_mask=allowed,
+                                           dropout_p=self.p_drop if self.training else 0.0)
+        return self._finish(x, a)
 
 
 class CompactBackbone(nn.Module):
@@ -99,12 +137,35 @@ class CompactBackbone(nn.Module):
             values.append(v)
         return self.norm(x), PrefixCache(keys, values, mask)
 
-    def step(self, x: Tensor, mask: Tensor, cache: PrefixCache) -> Tensor:
-        A = x.shape[1]
+    def begin_steps(self, cache: PrefixCache, mask: Tensor) -> StepCache:
+        """The cache of a rollout whose steps all feed agents with validity ``mask`` (B, A):
+        the attention mask built once, and (without gradients) key / value buffers that hold
+        the prefix followed by room for the step's agents."""
+        A = mask.shape[1]
         keymask = torch.cat([cache.mask, mask], dim=1)  # (B, L + A)
-        allowed = keymask[:, None, None, :].expand(-1, 1, A, -1)
-        for blk, k, v in zip(self.blocks, cache.keys, cache.values, strict=True):
-            x, _, _ = blk(x, allowed, past=(k, v))
+        allowed = keymask[:, None, None, :]  # broadcast over the A queries (no copy)
+        bufs = None
+        if not torch.is_grad_enabled():
+            bufs = []
+            for k, v in zip(cache.keys, cache.values, strict=True):
+                kb = k.new_empty(*k.shape[:2], k.shape[2] + A, k.shape[3])
+                vb = v.new_empty(kb.shape)
+                kb[:, :, :-A] = k
+                vb[:, :, :-A] = v
+                bufs.append((kb, vb))
+        return StepCache(cache, mask, allowed, bufs)
+
+    def step(self, x: Tensor, mask: Tensor, cache: PrefixCache | StepCache) -> Tensor:
+        if not isinstance(cache, StepCache) or cache.agent_mask is not mask:
+            cache = self.begin_steps(cache.prefix if isinstance(cache, StepCache) else cache,
+                                     mask)
+        if cache.buffers is not None and not torch.is_grad_enabled():
+            for blk, (kb, vb) in zip(self.blocks, cache.buffers, strict=True):
+                x = blk.step_into(x, cache.allowed, kb, vb)
+        else:
+            pc = cache.prefix
+            for blk, k, v in zip(self.blocks, pc.keys, pc.values, strict=True):
+                x, _, _ = blk(x, cache.allowed, past=(k, v))
         return self.norm(x)
 
     def full(self, prefix: Tensor, pmask: Tensor, agents: Tensor, amask: Tensor) -> Tensor:
@@ -188,6 +249,10 @@ class Qwen2Backbone(nn.Module):
     def encode_prefix(self, x: Tensor, mask: Tensor) -> tuple[Tensor, QwenCache]:
         o = self.llm(inputs_embeds=self.inp(x), attention_mask=mask.long(), use_cache=True)
         return self.out(o.last_hidden_state), QwenCache(o.cache, mask)
+
+    def begin_steps(self, cache: QwenCache, mask: Tensor) -> QwenCache:
+        """Nothing to prepare: Hugging Face's cache grows by a step and is cropped back."""
+        return cache
 
     def step(self, x: Tensor, mask: Tensor, cache: QwenCache) -> Tensor:
         B, A = x.shape[:2]

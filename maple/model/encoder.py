@@ -144,11 +144,12 @@ class AgentEncoder(nn.Module):
         self.role_emb = nn.Embedding(3, D)  # 0 ego, 1 reactive, 2 background
         self.size = nn.Linear(2, D)
         self.feedback = nn.Linear(D, D)
+        self.register_buffer("dyn_scale", torch.tensor(
+            [cfg.pos_scale, cfg.pos_scale, 1.0, 1.0, cfg.speed_scale, cfg.accel_scale]),
+            persistent=False)
 
     def scale_dyn(self, dyn: Tensor) -> Tensor:
-        c = self.cfg
-        s = dyn.new_tensor([c.pos_scale, c.pos_scale, 1.0, 1.0, c.speed_scale, c.accel_scale])
-        return dyn / s
+        return dyn / self.dyn_scale
 
     def static(self, types: Tensor, behavior: Tensor, size: Tensor, num_reactive: int) -> Tensor:
         """Per-slot constant embedding (type, behaviour, size, role): ``(B, A, D)``."""

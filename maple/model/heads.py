@@ -88,13 +88,19 @@ class StateHead(nn.Module):
         self.register_buffer("dyn_scale", torch.tensor(
             [scales[0], scales[0], 1.0, 1.0, scales[1], scales[2]]), persistent=False)
 
-    def forward(self, z: Tensor, map_tokens: Tensor, map_mask: Tensor
-                ) -> tuple[Tensor, Tensor, Tensor]:
+    def map_keys(self, map_tokens: Tensor) -> Tensor:
+        """The pointer's keys of the map tokens (B, M, D); constant during a rollout."""
+        return self.k(map_tokens)
+
+    def forward(self, z: Tensor, map_tokens: Tensor, map_mask: Tensor,
+                keys: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+        """``keys``: :meth:`map_keys` of ``map_tokens`` when the caller has them."""
         y = self.net(z)
         dyn = y[..., :6] * self.dyn_scale
         ts = y[..., 6:6 + NUM_TS]
         none = y[..., -1:]
-        ptr = torch.einsum("bad,bmd->bam", self.q(z), self.k(map_tokens)) / math.sqrt(z.shape[-1])
+        keys = self.k(map_tokens) if keys is None else keys
+        ptr = torch.matmul(self.q(z), keys.transpose(-1, -2)) / math.sqrt(z.shape[-1])
         ptr = ptr.masked_fill(~map_mask[:, None, :], -1e4)
         return dyn, torch.cat([ptr, none], -1), ts
 

@@ -7,9 +7,12 @@ context prefix, encoded once per sample (:meth:`MapleModel.encode`); then each r
 feeds the A agent tokens (slot 0 ego, 1..N_R reactive, then background) through
 :meth:`MapleModel.transition` against the cached prefix.
 
-Planner pool: id 0 is the ego planner P^e (``ego_modes`` command-conditioned modes); ids
-``1..N_P`` are the behaviour planners P^1..P^N_P. A reactive agent's default planner is chosen
-from its behaviour category (:func:`default_planner`) unless the sample overrides it.
+Planner pool (:class:`~maple.model.planner.PlannerPool`, one module computed in one grouped
+pass): id 0 is the ego planner P^e (``ego_modes`` command-conditioned modes); ids ``1..N_P``
+are the behaviour planners P^1..P^N_P. A reactive agent's default planner is chosen from its
+behaviour category (:func:`default_planner`) unless the sample overrides it. Checkpoints of
+the earlier layout (separate ``ego_planner`` and ``planners`` modules) load into this one
+(:meth:`MapleModel.upgrade_state_dict`).
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ from maple.model.heads import (
     StateHead,
     TrafficHead,
 )
-from maple.model.planner import VAEPlanner
+from maple.model.planner import PlannerPool
 
 
 def default_planner(behavior: Tensor, num_planners: int) -> Tensor:
@@ -85,16 +88,20 @@ class MapleModel(nn.Module):
         self.traffic_head = TrafficHead(D)
         self.motion_head = MotionHead(D, cfg.motion_modes, W)
         self.state_head = StateHead(D, (cfg.pos_scale, cfg.speed_scale, cfg.accel_scale))
-        self.ego_planner = VAEPlanner(1, D, cfg.latent_dim, W, cfg.gru_hidden, cfg.ego_modes,
-                                      cfg.logsig_clamp)
-        self.planners = VAEPlanner(cfg.num_planners, D, cfg.latent_dim, W, cfg.gru_hidden, 1,
-                                   cfg.logsig_clamp)
+        self.planner_pool = PlannerPool(cfg.num_planners, D, cfg.latent_dim, W, cfg.gru_hidden,
+                                        cfg.ego_modes, cfg.logsig_clamp)
         self.selector = SelectorHead(D, cfg.num_planners)
         self.mode_scorer = ModeScorer(D, cfg.ego_modes)
 
     @property
     def num_planners(self) -> int:
         return self.cfg.num_planners
+
+    @staticmethod
+    def upgrade_state_dict(state: dict[str, Tensor]) -> dict[str, Tensor]:
+        """``state`` in this version's layout: tensors of the earlier separate ``ego_planner``
+        and ``planners`` modules merged into ``planner_pool`` (values unchanged)."""
+        return PlannerPool.merge_legacy(state, "ego_planner.", "planners.", "planner_pool.")
 
     # ---- context ---------------------------------------------------------------------------
     def prefix(self, batch: Batch) -> tuple[Tensor, Tensor, list[int]]:

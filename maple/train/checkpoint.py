@@ -379,6 +379,8 @@ def apply_model_state(model: nn.Module, state: Mapping[str, Tensor], source: str
     while isinstance(getattr(model, "module", None), nn.Module):
         model = model.module  # DDP / DataParallel
     state = {_strip_module(k): v for k, v in state.items()}
+    if hasattr(model, "upgrade_state_dict"):
+        state = model.upgrade_state_dict(state)  # an earlier version's layout
     expected = model.state_dict()
     missing = [k for k in expected if k not in state]
     unexpected = [k for k in state if k not in expected]

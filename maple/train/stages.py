@@ -116,20 +116,20 @@ def motion_terms(
     trace: RolloutTrace, batch: Batch, slots: slice, frames: range, cfg: LossConfig
 ) -> dict[str, Tensor]:
     """Motion loss (winner-take-all over modes) of agent ``slots`` at ``frames``, summed over
-    frames and over agents per sample; rows are (sample, agent) pairs with a valid target."""
-    out: dict[str, Tensor] = {}
+    frames and over agents per sample; rows are (sample, agent) pairs with a valid target.
+    One loss call for all frames (the terms reduced per frame, then combined); diagnostics are
+    averaged over the frames."""
     B = batch.batch_size
-    for d in frames:
-        traj = trace.motion[:, slots, d].flatten(0, 1)  # (B*S, Km, W, 2)
-        logits = trace.motion_logits[:, slots, d].flatten(0, 1)
-        gt = batch.future[:, slots, d, :, :2].flatten(0, 1)
-        gv = batch.future_valid[:, slots, d].flatten(0, 1)
-        gv = gv & trace.valid[:, slots, d].flatten(0, 1)[:, None]
-        t = _per_sample(motion_loss(traj, logits, gt, gv, cfg), gv.any(-1).sum(), B)
-        for k, v in t.items():
-            w = 1.0 / len(frames) if k.rsplit("/", 1)[-1] in _DIAGNOSTICS else 1.0
-            out[k] = out.get(k, 0.0) + w * v
-    return out
+    fr = slice(frames.start, frames.stop, frames.step)
+    traj = trace.motion[:, slots, fr].movedim(2, 0).flatten(1, 2)  # (F, B*S, Km, W, 2)
+    logits = trace.motion_logits[:, slots, fr].movedim(2, 0).flatten(1, 2)
+    gt = batch.future[:, slots, fr, :, :2].movedim(2, 0).flatten(1, 2)  # (F, B*S, W, 2)
+    gv = batch.future_valid[:, slots, fr].movedim(2, 0).flatten(1, 2)
+    gv = gv & trace.valid[:, slots, fr].movedim(2, 0).flatten(1, 2)[..., None]
+    t = motion_loss(traj, logits, gt, gv, cfg)  # (F,) each
+    f = gv.any(-1).sum(-1).to(traj.dtype) / B  # agents per sample at each frame
+    return {k: (v.mean() if k.rsplit("/", 1)[-1] in _DIAGNOSTICS else (v * f).sum())
+            for k, v in t.items()}
 
 
 def pretrain_step(
@@ -143,6 +143,7 @@ def pretrain_step(
         background="log",
         rewards=False,
         sample_posterior=cfg.sample_posterior,
+        ego_modes="followed",
     )
     aux = trace.aux
     terms: dict[str, Tensor] = {}
@@ -179,51 +180,42 @@ def pretrain_step(
 
 def planning_terms(trace: RolloutTrace, batch: Batch, cfg: LossConfig) -> dict[str, Tensor]:
     """Eq. plan_loss of the ego and the reactive agents at every frame of a teacher-forced
-    trace, summed over frames; the reactive term is a sum over agents per sample."""
+    trace, summed over frames; the reactive term is a sum over agents per sample. Rows are
+    (sample, agent, frame) triples, all frames in one loss call per role (a frame's mean times
+    its row count is its sum, so the total is the same as frame by frame)."""
     B = batch.batch_size
     Nc = trace.num_controlled
     R = trace.horizon + 1
     out: dict[str, Tensor] = {}
-    fut = batch.future[..., :2]  # (B, A, R, W, 2)
-    fv = batch.future_valid
-    for d in range(R):
-        others = fut[:, :, d]  # (B, A, W, 2)
-        ov = fv[:, :, d] & trace.valid[:, :, d, None]
-        for name, sl in (("ego", slice(0, 1)), ("react", slice(1, Nc))):
-            n = sl.stop - sl.start
-            if n == 0:
-                continue
-            rows = trace.agent_mask[:, sl].reshape(-1) & fv[:, sl, d].any(-1).reshape(-1)
-            if not bool(rows.any()):
-                continue
-            # every other agent, excluding the planned agent itself
-            idx = torch.arange(sl.start, sl.stop, device=fut.device)
-            excl = torch.ones(n, fut.shape[1], dtype=torch.bool, device=fut.device)
-            excl[torch.arange(n), idx] = False
-            o = others[:, None].expand(B, n, *others.shape[1:]).reshape(B * n, *others.shape[1:])
-            o_v = (ov[:, None] & excl[None, :, :, None]).reshape(B * n, *ov.shape[1:])
-            edges = batch.edge_points[:, None].expand(B, n, *batch.edge_points.shape[1:])
-            emask = batch.edge_mask[:, None].expand(B, n, -1)
-            t = planning_loss(
-                trace.plans[:, sl, d].flatten(0, 1),
-                fut[:, sl, d].flatten(0, 1),
-                fv[:, sl, d].flatten(0, 1),
-                trace.mu_q[:, sl, d].flatten(0, 1),
-                trace.logsig_q[:, sl, d].flatten(0, 1),
-                trace.mu_p[:, sl, d].flatten(0, 1),
-                trace.logsig_p[:, sl, d].flatten(0, 1),
-                rows,
-                others=o,
-                others_valid=o_v,
-                boundaries=edges.flatten(0, 1),
-                boundary_mask=emask.flatten(0, 1),
-                cfg=cfg,
-                start=trace.states[:, sl, d, :2].flatten(0, 1),
-            )
-            per_sample = rows.float().sum() / B  # agents per sample: sum over agents
-            for k, v in t.items():
-                key = k.replace("plan", f"plan_{name}", 1)
-                out[key] = out.get(key, 0.0) + v * per_sample
+    fut = batch.future[:, :, :R, :, :2]  # (B, A, R, W, 2)
+    fv = batch.future_valid[:, :, :R]  # (B, A, R, W)
+    A, W = fut.shape[1], fut.shape[3]
+    others = fut.transpose(1, 2)  # (B, R, A, W, 2): every agent at each frame
+    ov = (fv & trace.valid[:, :, :R, None]).transpose(1, 2)  # (B, R, A, W)
+    E, P = batch.edge_points.shape[1:3]
+    for name, sl in (("ego", slice(0, 1)), ("react", slice(1, Nc))):
+        n = sl.stop - sl.start
+        if n == 0:
+            continue
+        rows = (trace.agent_mask[:, sl, None] & fv[:, sl].any(-1)).reshape(-1)  # (B*n*R,)
+        if not bool(rows.any()):
+            continue
+        # every other agent, excluding the planned agent itself
+        excl = torch.ones(n, A, dtype=torch.bool, device=fut.device)
+        excl[torch.arange(n), torch.arange(sl.start, sl.stop)] = False
+        o = others[:, None].expand(B, n, R, A, W, 2).reshape(-1, A, W, 2)
+        o_v = (ov[:, None] & excl[None, :, None, :, None]).reshape(-1, A, W)
+        edges = batch.edge_points[:, None, None].expand(B, n, R, E, P, 2).reshape(-1, E, P, 2)
+        emask = batch.edge_mask[:, None, None].expand(B, n, R, E).reshape(-1, E)
+        flat = lambda t, sl=sl: t[:, sl, :R].flatten(0, 2)  # noqa: E731
+        t = planning_loss(
+            flat(trace.plans), flat(fut), flat(fv), flat(trace.mu_q), flat(trace.logsig_q),
+            flat(trace.mu_p), flat(trace.logsig_p), rows, others=o, others_valid=o_v,
+            boundaries=edges, boundary_mask=emask, cfg=cfg,
+            start=flat(trace.states[..., :2]))
+        per_sample = rows.float().sum() / B  # agents per sample: sum over agents
+        for k, v in t.items():
+            out[k.replace("plan", f"plan_{name}", 1)] = v * per_sample
     return out
 
 
@@ -231,7 +223,7 @@ def sft_step(
     model, batch: Batch, loss_cfg: LossConfig, cfg: StageConfig
 ) -> tuple[Tensor, dict[str, Tensor], RolloutTrace]:
     trace = rollout(model, batch, policy="teacher", background=cfg.sft_background,
-                    rewards=False, sample_posterior=cfg.sample_posterior)
+                    rewards=False, sample_posterior=cfg.sample_posterior, ego_modes="followed")
     terms = planning_terms(trace, batch, loss_cfg)
     Nc = trace.num_controlled
     R = trace.horizon + 1
@@ -279,6 +271,7 @@ def rl_rollout(
         reward_config=reward_cfg,
         generator=generator,
         replay=replay,
+        ego_modes="followed",
     )
 
 
@@ -323,6 +316,6 @@ def rl_step(
 def sft_anchor(model, batch: Batch, loss_cfg: LossConfig):
     """The ego and reactive planning loss at frame 0 (keeps RL close to the data)."""
     trace = rollout(model, batch, horizon=0, policy="teacher", rewards=False,
-                    sample_posterior=False)
+                    sample_posterior=False, ego_modes="followed")
     t = planning_terms(trace, batch, loss_cfg)
     return t.get("plan_ego", 0.0) + t.get("plan_react", 0.0), t, trace
