@@ -85,12 +85,13 @@ def project_to_polyline(
     # The nearest segment is searched without autograd (nothing of the (*BC, S) search is kept
     # for the backward pass); the outputs are then computed on that segment alone, with the
     # same arithmetic, so values are unchanged and gradients flow through the picked segment.
-    with torch.no_grad():
-        rel = points[..., None, :] - start  # (*BC, S, 2)
-        t = safe_div((rel * seg).sum(-1), seg_len2).clamp(0.0, 1.0)  # (*BC, S)
-        offset = rel - t[..., None] * seg  # from the nearest point on each segment to the point
-        dist2 = (offset * offset).sum(-1)
-        dist2 = torch.where(usable, dist2, torch.full_like(dist2, math.inf))
+    with torch.no_grad():  # coordinates apart: no reductions over a size-2 axis
+        sx, sy = seg[..., 0], seg[..., 1]  # (*C, S)
+        rx = points[..., None, 0] - start[..., 0]  # (*BC, S)
+        ry = points[..., None, 1] - start[..., 1]
+        t = safe_div(rx * sx + ry * sy, seg_len2).clamp(0.0, 1.0)
+        ox, oy = rx - t * sx, ry - t * sy  # from the nearest point on each segment to the point
+        dist2 = torch.where(usable, ox * ox + oy * oy, math.inf)
         k = dist2.argmin(-1, keepdim=True)  # (*BC, 1)
         found = torch.isfinite(dist2.gather(-1, k)[..., 0])
     shape = dist2.shape[:-1]
