@@ -7,6 +7,11 @@ of that sequence, so ``batches(start_step)`` restarts the very same stream from 
 resume). Under ``torchrun`` rank ``r`` of ``W`` takes the contiguous ``r``-th share of every
 global batch (the per-rank batch is ``B / W``), so W ranks together see exactly the samples one
 process would see.
+
+Samples are built (windows cut, BEV rasters drawn, collated) in ``workers`` DataLoader worker
+processes ahead of the training step (``prefetch`` batches each), so the step does not wait on
+them; ``workers=0`` builds them in the training process. Both give the same batches: an item
+depends only on ``(seed, epoch, index)``.
 """
 
 from __future__ import annotations
@@ -16,6 +21,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
 
 from maple.data.config import SampleConfig
 from maple.data.dataset import Batch, SceneWindowDataset, collate
@@ -52,12 +59,19 @@ class DataConfig:
     """Batch size of held-out evaluation."""
     workers: int = 1
     """Processes that generate scenes (0: one per CPU core)."""
+    loader_workers: int = 1
+    """DataLoader processes that build training batches ahead of the step (0: build them in
+    the training process)."""
+    prefetch: int = 2
+    """Batches each loader worker builds ahead."""
     duration_s: float = 15.0
     """Generator: scene length in seconds."""
 
     def __post_init__(self) -> None:
         if self.scenes < 1 or self.eval_scenes < 0 or self.batch_size < 1:
             raise ValueError("scenes and batch_size must be >= 1, eval_scenes >= 0")
+        if self.loader_workers < 0 or self.prefetch < 1:
+            raise ValueError("loader_workers must be >= 0 and prefetch >= 1")
         unknown = set(self.types) - set(list_scenario_types())
         if unknown:
             raise ValueError(f"types: unknown scenario types {sorted(unknown)} "
@@ -104,29 +118,74 @@ def global_batch_indices(n: int, batch_size: int, step: int, seed: int
     return out
 
 
+class _EpochItems(Dataset):
+    """``ds`` indexed by ``(epoch, index)`` pairs (what a loader worker builds)."""
+
+    def __init__(self, ds: SceneWindowDataset):
+        self.ds = ds
+
+    def __len__(self) -> int:
+        return len(self.ds)
+
+    def __getitem__(self, key: tuple[int, int]):
+        e, i = key
+        self.ds.set_epoch(e)
+        return self.ds[i]
+
+
+class _StepBatches:
+    """The ``(epoch, index)`` lists of this rank's batches from ``start_step`` on (endless)."""
+
+    def __init__(self, n: int, batch_size: int, seed: int, start_step: int, repeat: int,
+                 rank: int, local: int):
+        self.n, self.batch_size, self.seed = n, batch_size, seed
+        self.start, self.repeat, self.rank, self.local = start_step, repeat, rank, local
+
+    def __iter__(self) -> Iterator[list[tuple[int, int]]]:
+        step = self.start
+        r, k = self.rank, self.local
+        while True:
+            picks = global_batch_indices(self.n, self.batch_size, step // self.repeat, self.seed)
+            yield picks[r * k:(r + 1) * k]
+            step += 1
+
+
+def _worker_init(_: int) -> None:
+    torch.set_num_threads(1)  # numpy work; leave the cores to the training step
+
+
 def batch_stream(ds: SceneWindowDataset, batch_size: int, seed: int,
-                 dist: DistInfo | None = None, repeat: int = 1):
+                 dist: DistInfo | None = None, repeat: int = 1, workers: int = 0,
+                 prefetch: int = 2):
     """A ``batches(start_step)`` factory for :func:`maple.train.loop.run_loop`; each global
-    batch is yielded ``repeat`` times in a row (GRPO inner iterations)."""
+    batch is yielded ``repeat`` times in a row (GRPO inner iterations). ``workers`` > 0
+    builds the batches in that many DataLoader processes, ``prefetch`` batches ahead each
+    (the same batches as in-process; module docstring). Close the iterator (or let it go) to
+    stop the workers."""
     dist = dist or DistInfo()
     W, r = dist.world_size, dist.rank
     if batch_size % W:
         raise MapleInputError(f"batch size {batch_size} is not divisible by the {W} ranks",
                               field="data.batch_size")
     local = batch_size // W
+    items = _EpochItems(ds)
 
-    def batches(start_step: int) -> Iterator[Batch]:
-        step = start_step
-        while True:
-            picks = global_batch_indices(len(ds), batch_size, step // repeat, seed)
-            samples = []
-            for e, i in picks[r * local:(r + 1) * local]:
-                ds.set_epoch(e)
-                samples.append(ds[i])
-            yield collate(samples)
-            step += 1
+    def in_process(start_step: int) -> Iterator[Batch]:
+        for picks in _StepBatches(len(ds), batch_size, seed, start_step, repeat, r, local):
+            yield collate([items[key] for key in picks])
 
-    return batches
+    def loaded(start_step: int) -> Iterator[Batch]:
+        sampler = _StepBatches(len(ds), batch_size, seed, start_step, repeat, r, local)
+        loader = DataLoader(items, batch_sampler=sampler, num_workers=workers,
+                            collate_fn=collate, prefetch_factor=prefetch,
+                            worker_init_fn=_worker_init, persistent_workers=False)
+        it = iter(loader)
+        try:
+            yield from it
+        finally:
+            del it  # the last reference: the loader's iterator stops its workers now
+
+    return loaded if workers > 0 else in_process
 
 
 def eval_batches(ds: SceneWindowDataset, batch_size: int, limit: int | None = None

@@ -221,15 +221,18 @@ def run_loop(
             config=dict(meta["config"]),
         )
     )
+    show_bar = cfg.progress and dist.is_main and sys.stderr.isatty()
     bar = tqdm(
         total=cfg.steps,
         initial=start_step,
         desc=stage,
-        disable=not (cfg.progress and dist.is_main and sys.stderr.isatty()),
+        unit="step",
+        disable=not show_bar,
         dynamic_ncols=True,
     )
     meter = Meter()
-    window = {"samples": 0, "seconds": 0.0}
+    window = {"samples": 0, "seconds": 0.0, "data_s": 0.0}
+    batch_iter = None
     losses: list[float] = []
     last_metrics: dict[str, float] = {}
     done = start_step
@@ -242,6 +245,7 @@ def run_loop(
             batch = next(batch_iter, _END)
             if batch is _END:
                 raise MapleError(f"the batch iterator of stage {stage} ended at step {step}")
+            data_s = time.perf_counter() - t0  # waiting for the batch (loader or building)
 
             # Forward, check, backward, clip, update.
             out = step_fn(ddp_model, batch, step)
@@ -262,19 +266,27 @@ def run_loop(
                 observers.on_trace(trace, _trace_info(info, stage, step, dist.rank))
             meter.update({f"loss/{stage}": loss, "opt/lr": lr, "opt/grad_norm": grad_norm})
             meter.update(out.metrics)
-            meter.update({"perf/step_s": step_s})
+            meter.update({"perf/step_s": step_s, "perf/data_wait_s": data_s})
             window["samples"] += out.num_samples
             window["seconds"] += step_s
+            window["data_s"] += data_s
             done = step + 1
             if step == 0 or done % cfg.log_every == 0 or done == cfg.steps:
-                last_metrics = _log(step, stage, meter, window, dist, writer, observers)
-                bar.set_postfix(loss=f"{last_metrics[f'loss/{stage}']:.4g}", lr=f"{lr:.3g}")
+                last_metrics = _log(step, stage, meter, window, dist, writer, observers,
+                                    log_line=not show_bar)
+                bar.set_postfix_str(
+                    f"loss {last_metrics[f'loss/{stage}']:.4g}, "
+                    f"{last_metrics['perf/samples_per_s']:.1f} samples/s, data wait "
+                    f"{100 * last_metrics['perf/data_wait_share']:.0f}%, lr {lr:.2g}",
+                    refresh=False)
             bar.update(1)
 
             # Checkpoint (main rank writes, the others wait).
             if (cfg.ckpt_every and done % cfg.ckpt_every == 0) or done == cfg.steps:
                 last_ckpt = _save(out_dir, done, model, optimizer, meta, stage, cfg, dist)
     finally:
+        if batch_iter is not None and hasattr(batch_iter, "close"):
+            batch_iter.close()  # stops loader workers now
         bar.close()
         writer.close()
         observers.on_end()
@@ -315,24 +327,30 @@ def _log(
     dist: DistInfo,
     writer: MetricsWriter,
     observers: ObserverList,
+    log_line: bool = True,
 ) -> dict[str, float]:
-    """Reduce the window's means over ranks, write them and tell the observers."""
+    """Reduce the window's means over ranks, write them and tell the observers; a log line
+    unless a progress bar shows the same (``log_line``)."""
     local = meter.means()
     seconds = max(window["seconds"], 1e-12)
     local["perf/samples_per_s"] = window["samples"] * dist.world_size / seconds
+    local["perf/data_wait_share"] = window["data_s"] / seconds
     metrics = all_reduce_mean(local, dist)
     meter.reset()
-    window["samples"], window["seconds"] = 0, 0.0
+    window["samples"], window["seconds"], window["data_s"] = 0, 0.0, 0.0
     writer.write(step, stage, metrics)
     if dist.is_main:
         observers.on_metrics(step, stage, metrics)
-        logger.info(
-            "%s step %d: loss %.4g, lr %.3g",
-            stage,
-            step,
-            metrics[f"loss/{stage}"],
-            metrics["opt/lr"],
-        )
+        if log_line:
+            logger.info(
+                "%s step %d: loss %.4g, lr %.3g, %.1f samples/s, data wait %.0f%%",
+                stage,
+                step,
+                metrics[f"loss/{stage}"],
+                metrics["opt/lr"],
+                metrics["perf/samples_per_s"],
+                100 * metrics["perf/data_wait_share"],
+            )
     return metrics
 
 

@@ -215,7 +215,8 @@ def train(cfg: TrainConfig, stage: Stage = "all", *, resume: bool = False,
 
                 loop_cfg = replace(loop_cfg, ddp_find_unused=True)  # heads idle in a stage
             repeat = cfg.stage.rl_inner_iters if st == "rl" else 1
-            batches = batch_stream(train_ds, cfg.data.batch_size, cfg.data.seed, dist, repeat)
+            batches = batch_stream(train_ds, cfg.data.batch_size, cfg.data.seed, dist, repeat,
+                                   workers=cfg.data.loader_workers, prefetch=cfg.data.prefetch)
             res = run_loop(loop_cfg, model, _stage_fn(st, cfg, ref, dist.rank), batches,
                            out_dir=run / st, stage=st, dist=dist, observers=observers,
                            resume=resume, meta={**meta, "run_id": f"{cfg.name}-{st}"})

@@ -49,6 +49,8 @@ def test_loss_decreases_and_bookkeeping(tmp_path):
         "opt/grad_norm",
         "perf/samples_per_s",
         "perf/step_s",
+        "perf/data_wait_s",
+        "perf/data_wait_share",
     }
     assert all(set(r) == keys for r in records)
     assert res.metrics == {k: v for k, v in records[-1].items() if k not in ("step", "stage")}
