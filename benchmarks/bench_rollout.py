@@ -10,6 +10,15 @@ their targets (PASS/MISS), then one line of JSON.
 
     .venv/bin/python benchmarks/bench_rollout.py [--batch 32 --repeats 7]
     .venv/bin/python benchmarks/bench_rollout.py --backbone qwen2 --qwen-preset tiny
+    .venv/bin/python benchmarks/bench_rollout.py --threads 1 --compile   # + torch.compile
+    .venv/bin/python benchmarks/bench_rollout.py --device cuda            # on a GPU
+
+The efficiency figure the issue tracks is ``achieved_over_matmul_1thread``: the rollout's
+GFLOP/s over a float32 matmul's on one thread (measured in the same run). With ``--compile``
+the same rollout also runs compiled (``rollout(..., compiled=True)``), interleaved with the
+eager one after a first (compiling) call whose time is reported; the traces agree (checked).
+On a GPU (``--device cuda``) timings synchronise the device; the matmul reference is then the
+GPU's.
 """
 
 from __future__ import annotations
@@ -60,7 +69,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="torch threads of the model timings (0: torch's default)")
     p.add_argument("--matmul-size", type=int, default=1024,
                    help="n of the float32 n x n matmuls that measure the machine's GFLOP/s")
+    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu",
+                   help="cpu or cuda (default: cuda when available)")
+    p.add_argument("--compile", action="store_true",
+                   help="also time the compiled rollout (torch.compile of each frame)")
     return p.parse_args(argv)
+
+
+SYNC = lambda: None  # noqa: E731  (torch.cuda.synchronize on a GPU)
 
 
 def timed(fn, repeats: int, warmup: int = 1) -> tuple[float, list[float]]:
@@ -68,8 +84,10 @@ def timed(fn, repeats: int, warmup: int = 1) -> tuple[float, list[float]]:
         fn()
     times = []
     for _ in range(repeats):
+        SYNC()
         t0 = time.perf_counter()
         fn()
+        SYNC()
         times.append(time.perf_counter() - t0)
     return statistics.median(times), times
 
@@ -81,10 +99,13 @@ def paired(fa, fb, repeats: int, warmup: int = 1) -> tuple[float, float, float]:
         fb()
     ta, tb = [], []
     for _ in range(repeats):
+        SYNC()
         t0 = time.perf_counter()
         fa()
+        SYNC()
         t1 = time.perf_counter()
         fb()
+        SYNC()
         t2 = time.perf_counter()
         ta.append(t1 - t0)
         tb.append(t2 - t1)
@@ -92,9 +113,9 @@ def paired(fa, fb, repeats: int, warmup: int = 1) -> tuple[float, float, float]:
     return statistics.median(ta), statistics.median(tb), ratio
 
 
-def matmul_gflops(n: int, repeats: int = 15) -> float:
-    a = torch.randn(n, n)
-    b = torch.randn(n, n)
+def matmul_gflops(n: int, repeats: int = 15, device: str = "cpu") -> float:
+    a = torch.randn(n, n, device=device)
+    b = torch.randn(n, n, device=device)
     t, _ = timed(lambda: torch.mm(a, b), repeats, warmup=3)
     return 2.0 * n ** 3 / t / 1e9
 
@@ -122,7 +143,11 @@ def verdict(ok: bool) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    global SYNC
     args = parse_args(argv)
+    dev = torch.device(args.device)
+    if dev.type == "cuda":
+        SYNC = torch.cuda.synchronize
     default_threads = torch.get_num_threads()
     threads = args.threads or default_threads
     T, TL = args.horizon, args.long_horizon
@@ -132,17 +157,23 @@ def main(argv: list[str] | None = None) -> int:
     load_start = os.getloadavg()[0]
     t_start = t0 = time.perf_counter()
     scenes, types, batch, long_batch, n_windows = build_batches(args, long_cfg, cfg)
+    batch, long_batch = batch.to(dev), long_batch.to(dev)
     t_data = time.perf_counter() - t0
     mcfg = ModelConfig(backbone=args.backbone, qwen_preset=args.qwen_preset)
     torch.manual_seed(args.seed)
-    model = MapleModel(mcfg, cfg).eval()
+    model = MapleModel(mcfg, cfg).to(dev).eval()
     B, A = batch.agent_mask.shape
     n_valid = int(batch.agent_mask.sum())
 
-    # machine matmul GFLOP/s (torch's default threads; also the benchmark's, when different)
-    peak = matmul_gflops(args.matmul_size)
+    # machine matmul GFLOP/s (torch's default threads; the benchmark's, when different; and
+    # one thread's, the reference of the efficiency figure)
+    mm = lambda: matmul_gflops(args.matmul_size, device=args.device)  # noqa: E731
+    peak = mm()
     torch.set_num_threads(threads)
-    peak_bench = peak if threads == default_threads else matmul_gflops(args.matmul_size)
+    peak_bench = peak if threads == default_threads else mm()
+    torch.set_num_threads(1)
+    peak_1 = peak_bench if threads == 1 else (peak if default_threads == 1 else mm())
+    torch.set_num_threads(threads)
 
     with torch.no_grad():
         # 1. throughput, rewards off and on (interleaved pairs)
@@ -167,6 +198,24 @@ def main(argv: list[str] | None = None) -> int:
         t_step, t_full, full_over_step = paired(
             lambda: model.transition(x, mask, ctx.cache),
             lambda: model.backbone.full(prefix, pmask, x, mask), args.step_repeats, warmup=3)
+    # 3b. the compiled rollout (opt-in): first call compiles; then interleaved with eager
+    comp = None
+    if args.compile:
+        with torch.no_grad():
+            ref = rollout(model, batch, horizon=T, policy="greedy", rewards=False)
+            SYNC()
+            t0 = time.perf_counter()
+            got = rollout(model, batch, horizon=T, policy="greedy", rewards=False,
+                          compiled=True)
+            SYNC()
+            t_compile = time.perf_counter() - t0
+            diff = float((ref.states[ref.valid] - got.states[ref.valid]).abs().max())
+            t_eager, t_comp, comp_over_eager = paired(
+                lambda: rollout(model, batch, horizon=T, policy="greedy", rewards=False),
+                lambda: rollout(model, batch, horizon=T, policy="greedy", rewards=False,
+                                compiled=True), args.repeats)
+        comp = {"first_call_s": t_compile, "eager_ms": t_eager * 1e3, "compiled_ms": t_comp * 1e3,
+                "speedup": 1.0 / comp_over_eager, "max_state_diff": diff}
     # 4. FLOPs of one rollout (rewards off; the counter sees matmuls, convs, attention). With
     # autograd on: FlopCounterMode's module tracker fails under no_grad when a parameter is a
     # module input (torch 2.13); the forward FLOPs are the same.
@@ -183,6 +232,7 @@ def main(argv: list[str] | None = None) -> int:
     achieved = flops / t_off / 1e9
     efficiency = achieved / peak
     efficiency_bench = achieved / peak_bench
+    efficiency_1 = achieved / peak_1
     cores = len(os.sched_getaffinity(0))
 
     agree_ok = max_diff <= AGREE_ATOL
@@ -227,7 +277,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"achieved / matmul                     {100 * efficiency:9.2f} %" + (
         f"  (/ {threads}-thread matmul: {100 * efficiency_bench:.2f} %)"
         if threads != default_threads else ""))
-    print(f"wall time {wall:.0f} s; load average {load_start:.2f} at the start, "
+    print(f"achieved / 1-thread matmul            {100 * efficiency_1:9.2f} %  (1-thread matmul "
+          f"{peak_1:.2f} GFLOP/s)")
+    if comp is not None:
+        print(f"compiled rollout: first call {comp['first_call_s']:.1f} s (compiling), then "
+              f"{comp['compiled_ms']:.1f} ms vs eager {comp['eager_ms']:.1f} ms: "
+              f"{comp['speedup']:.2f}x; states agree to {comp['max_state_diff']:.1e}")
+    print(f"device {dev}; wall time {wall:.0f} s; load average {load_start:.2f} at the start, "
           f"{load_end:.2f} at the end, {cores} cores")
     if max(load_start, load_end) > cores and threads > 1:
         print(f"warning: the machine is busy (load above {cores} cores): {threads} OpenMP "
@@ -259,6 +315,9 @@ def main(argv: list[str] | None = None) -> int:
         "matmul_gflops_bench_threads": round(peak_bench, 2),
         "achieved_over_matmul": round(efficiency, 5),
         "achieved_over_matmul_bench_threads": round(efficiency_bench, 5),
+        "matmul_gflops_1thread": round(peak_1, 2),
+        "achieved_over_matmul_1thread": round(efficiency_1, 5), "device": str(dev),
+        "compiled": None if comp is None else {k: round(v, 6) for k, v in comp.items()},
         "wall_s": round(wall, 1), "loadavg_start": round(load_start, 2),
         "loadavg_end": round(load_end, 2), "cores": cores, "pass": ok,
     }))

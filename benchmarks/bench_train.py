@@ -57,6 +57,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--scenes", type=int, default=8, help="generated scenes (different types)")
     p.add_argument("--seed", type=int, default=0, help="scene and model seed")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu",
+                   help="cpu or cuda (default: cuda when available; timings synchronise)")
     p.add_argument("--only", choices=STAGES, default=None,
                    help="measure one stage in this process (what the subprocesses run)")
     p.add_argument("--stages", default=",".join(STAGES),
@@ -97,15 +99,17 @@ def run_stage(args: argparse.Namespace) -> dict:
         torch.set_num_threads(args.threads)
     rss_start = rss_kib()
     cfg = SampleConfig()
+    dev = torch.device(getattr(args, "device", "cpu"))
+    sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
     B = args.rl_batch if stage == "rl" else args.batch
-    batch = make_batch(B, args.scenes, args.seed, cfg)
+    batch = make_batch(B, args.scenes, args.seed, cfg).to(dev)
     torch.manual_seed(args.seed)
     mcfg = ModelConfig(d_model=args.model_d)
-    model = MapleModel(mcfg, cfg).train()
+    model = MapleModel(mcfg, cfg).to(dev).train()
     optimizer = build_optimizer(model, lr=2e-4, weight_decay=0.01, betas=(0.9, 0.999))
     loss_cfg = LossConfig()
     stage_cfg = StageConfig(rl_group_size=args.group)
-    gen = torch.Generator().manual_seed(args.seed)
+    gen = torch.Generator(device=dev).manual_seed(args.seed)
     fn = {"pretrain": lambda: pretrain_step(model, batch, loss_cfg, stage_cfg),
           "sft": lambda: sft_step(model, batch, loss_cfg, stage_cfg),
           "rl": lambda: rl_step(model, batch, loss_cfg, stage_cfg, generator=gen)}[stage]
@@ -125,8 +129,10 @@ def run_stage(args: argparse.Namespace) -> dict:
         losses.append(step())
     times = []
     for _ in range(args.steps):
+        sync()
         t0 = time.perf_counter()
         losses.append(step())
+        sync()
         times.append(time.perf_counter() - t0)
     t = statistics.median(times)
     peak = max_rss_kib()
@@ -134,6 +140,7 @@ def run_stage(args: argparse.Namespace) -> dict:
         "stage": stage, "batch": B, "group": args.group if stage == "rl" else 1,
         "d_model": args.model_d, "parameters": count_parameters(model),
         "threads": torch.get_num_threads(), "steps": args.steps, "warmup": args.warmup,
+        "device": str(dev),
         "step_ms": round(t * 1e3, 2), "step_ms_min": round(min(times) * 1e3, 2),
         "step_ms_max": round(max(times) * 1e3, 2), "samples_per_s": round(B / t, 3),
         "valid_agents": int(batch.agent_mask.sum()),
@@ -156,7 +163,8 @@ def child_argv(args: argparse.Namespace, stage: str, script: str | None = None) 
             "--rl-batch", str(args.rl_batch), "--group", str(args.group),
             "--steps", str(args.steps), "--warmup", str(args.warmup),
             "--model-d", str(args.model_d), "--scenes", str(args.scenes),
-            "--seed", str(args.seed), "--threads", str(args.threads)]
+            "--seed", str(args.seed), "--threads", str(args.threads)] + (
+                ["--device", args.device] if args.device != "cpu" else [])
 
 
 def describe(r: dict) -> str:

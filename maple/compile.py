@@ -10,6 +10,10 @@ Compiled functions are made once per model (kept while the model lives) and spec
 shapes and options they meet (a new batch shape or option set compiles again; Inductor's
 on-disk cache, ``TORCHINDUCTOR_CACHE_DIR``, makes a second process start cheaper).
 ``MAPLE_COMPILE_MODE`` passes a ``torch.compile`` mode (default None: inductor's default).
+
+Meant for rollouts without gradients (the workbench, evaluation, benchmarks): with gradients
+it works too, but compiling the backward graphs takes many minutes on a small CPU machine, so
+the training stages run eagerly.
 """
 
 from __future__ import annotations

@@ -323,7 +323,7 @@ def decode_frame(model, fs: FrameSetup, z: Tensor, states: Tensor, commands: Ten
                  future: Tensor | None, future_valid: Tensor,
                  latents: Tensor | None, ego_mode: Tensor | None,
                  motion_mode: Tensor | None, log_states: Tensor | None,
-                 log_valid: Tensor | None) -> dict[str, Tensor]:
+                 log_valid: Tensor | None, advance_next: bool = True) -> dict[str, Tensor]:
     """Decodes frame d's tokens ``z`` (N, A, D) at ``states`` (N, A, 5) and advances to frame
     d + 1. Per-frame inputs: ``commands`` (N,) navigation command, ``future`` (N, Nc, W, 2)
     logged future of the controlled agents (ego frame at t; teacher only) with
@@ -331,8 +331,9 @@ def decode_frame(model, fs: FrameSetup, z: Tensor, states: Tensor, commands: Ten
     ``motion_mode`` (N, A) (None: choose them); the background's logged states at d + 1
     ``log_states`` (N, A - Nc, 5) and ``log_valid`` (N, A - Nc) (``background="log"``).
 
-    Returns the frame's record (keys as in the rollout's loop) plus ``next_states``,
-    ``next_valid`` and ``next_x`` (the next frame's states, validity and input tokens).
+    Returns the frame's record (keys as in the rollout's loop) plus, with ``advance_next``,
+    ``next_states``, ``next_valid`` and ``next_x`` (the next frame's states, validity and
+    input tokens).
     """
     cfg = model.cfg
     pool = model.planner_pool
@@ -381,6 +382,15 @@ def decode_frame(model, fs: FrameSetup, z: Tensor, states: Tensor, commands: Ten
     mot = from_local((mot_local + base[:, :, None]).flatten(2, 3), pose, cs)
     mot = mot.view(N, A, Km, W, 2)
     mot_mode = mot_logits.argmax(-1) if motion_mode is None else motion_mode
+    out = {
+        "tokens": z, "dyn": dyn, "ms": ms, "ts": ts, "plans": plans, "ego_modes": ego_all,
+        "ego_mode": mode, "mode_logits": mlog, "mu_p": po.mu_p, "ls_p": po.logsig_p,
+        "mu_q": po.mu_q, "ls_q": po.logsig_q, "latents": po.z, "motion": mot,
+        "motion_logits": mot_logits, "motion_mode": mot_mode, "logp": logp,
+        "logp_mode": logp_mode,
+    }
+    if not advance_next:  # the last frame: nothing follows it
+        return out
     # advance to frame d + 1 and feed the decoded states back
     bg = mot[:, Nc:].gather(2, mot_mode[:, Nc:, None, None, None].expand(
         -1, -1, 1, W, 2))[:, :, 0]  # (N, A - Nc, W, 2)
@@ -391,14 +401,9 @@ def decode_frame(model, fs: FrameSetup, z: Tensor, states: Tensor, commands: Ten
         nxt = torch.cat([nxt[:, :Nc], torch.where(lv[..., None], log_states, nxt[:, Nc:])], 1)
         valid = torch.cat([fs.mask[:, :Nc], lv & fs.mask[:, Nc:]], 1)
     nxt = nxt * valid[..., None]
-    return {
-        "tokens": z, "dyn": dyn, "ms": ms, "ts": ts, "plans": plans, "ego_modes": ego_all,
-        "ego_mode": mode, "mode_logits": mlog, "mu_p": po.mu_p, "ls_p": po.logsig_p,
-        "mu_q": po.mu_q, "ls_q": po.logsig_q, "latents": po.z, "motion": mot,
-        "motion_logits": mot_logits, "motion_mode": mot_mode, "logp": logp,
-        "logp_mode": logp_mode, "next_states": nxt, "next_valid": valid,
-        "next_x": model.agents.feed(z, dyn_from_states(nxt), fs.static),
-    }
+    out.update(next_states=nxt, next_valid=valid,
+               next_x=model.agents.feed(z, dyn_from_states(nxt), fs.static))
+    return out
 
 
 _LATENT = {"teacher": "posterior", "greedy": "prior_mean", "sample": "prior_sample"}
@@ -480,7 +485,9 @@ def rollout(
     wstride = rep(batch.waypoint_stride).to(torch.float32)
     step_s = stride * DT
     W = batch.future.shape[3]
-    wp_t = torch.arange(1, W + 1, device=dev, dtype=torch.float32)[None] * (wstride * DT)[:, None]
+    dtype = batch.perceived.dtype
+    wp_t = (torch.arange(1, W + 1, device=dev, dtype=dtype)[None]
+            * (wstride * DT).to(dtype)[:, None])
     wp = torch.stack([wp_t, torch.zeros_like(wp_t)], -1)[:, None]  # (N, 1, W, 2)
     states = states_from_dyn(rep(batch.perceived)) * mask[..., None]  # (N, A, 5) frame 0
     log_states = log_valid = None
@@ -539,14 +546,16 @@ def rollout(
             pid = torch.cat([planner[:, :1], planner[:, 1:].clamp(min=1)], 1)
             fs.rows = model.planner_pool.rows(pid, all_ego_modes=ego_modes == "all")
         last = d == T
-        out = decode(
+        # the last frame decodes eagerly (it does not advance: a graph of its own otherwise)
+        out = (decode_frame if last else decode)(
             model, fs, z, states, commands[:, d],
             None if future is None else future[:, :, d], future_valid[:, :, d],
             None if replay is None else replay.latents[:, :, d],
             None if replay is None or not fs.scorer else replay.ego_mode[:, d],
             None if replay is None else replay.motion_mode[:, :, d],
             None if log_states is None or last else log_states[:, :, d + 1],
-            None if log_valid is None or last else log_valid[:, :, d + 1])
+            None if log_valid is None or last else log_valid[:, :, d + 1],
+            advance_next=not last)
         out["states"], out["valid"] = states, valid
         if last:
             out["logp"] = torch.zeros_like(out["logp"])
@@ -562,7 +571,7 @@ def rollout(
     states_all = st("states", 2)
     valid_all = st("valid", 2)
     size = rep(batch.size)
-    empty = torch.zeros(0)
+    empty = torch.zeros(0, device=dev)
     step_mask = torch.zeros(N, T + 1, dtype=torch.bool, device=dev)
     step_mask[:, :T] = True
     logp_latent = st("logp")

@@ -126,6 +126,13 @@ class Batch:
             out[f.name] = v.to(device, non_blocking=non_blocking) if torch.is_tensor(v) else v
         return Batch(**out)
 
+    def pin_memory(self) -> Batch:
+        """A copy with every tensor in page-locked memory (what a DataLoader's ``pin_memory``
+        calls; copies to a GPU can then overlap with compute)."""
+        return Batch(**{f.name: (getattr(self, f.name).pin_memory()
+                                 if torch.is_tensor(getattr(self, f.name))
+                                 else getattr(self, f.name)) for f in fields(self)})
+
     def validate(self) -> Batch:
         """Checks shapes, dtypes and mask consistency across the batch; raises ``ValueError``."""
         B, A = self.agent_mask.shape

@@ -156,12 +156,12 @@ def _worker_init(_: int) -> None:
 
 def batch_stream(ds: SceneWindowDataset, batch_size: int, seed: int,
                  dist: DistInfo | None = None, repeat: int = 1, workers: int = 0,
-                 prefetch: int = 2):
+                 prefetch: int = 2, pin_memory: bool = False):
     """A ``batches(start_step)`` factory for :func:`maple.train.loop.run_loop`; each global
     batch is yielded ``repeat`` times in a row (GRPO inner iterations). ``workers`` > 0
     builds the batches in that many DataLoader processes, ``prefetch`` batches ahead each
-    (the same batches as in-process; module docstring). Close the iterator (or let it go) to
-    stop the workers."""
+    (the same batches as in-process; module docstring); ``pin_memory``: page-locked batches
+    for fast copies to a GPU. Close the iterator (or let it go) to stop the workers."""
     dist = dist or DistInfo()
     W, r = dist.world_size, dist.rank
     if batch_size % W:
@@ -178,7 +178,8 @@ def batch_stream(ds: SceneWindowDataset, batch_size: int, seed: int,
         sampler = _StepBatches(len(ds), batch_size, seed, start_step, repeat, r, local)
         loader = DataLoader(items, batch_sampler=sampler, num_workers=workers,
                             collate_fn=collate, prefetch_factor=prefetch,
-                            worker_init_fn=_worker_init, persistent_workers=False)
+                            worker_init_fn=_worker_init, persistent_workers=False,
+                            pin_memory=pin_memory)
         it = iter(loader)
         try:
             yield from it

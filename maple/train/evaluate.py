@@ -15,6 +15,13 @@ import torch
 
 from maple.data.dataset import Batch
 from maple.rollout import rollout
+from maple.scene.types import DT
+
+
+def model_device(model) -> torch.device:
+    """The device of a model's parameters (CPU for a model without any)."""
+    p = next(iter(model.parameters()), None)
+    return torch.device("cpu") if p is None else p.device
 
 
 def constant_velocity(batch: Batch) -> torch.Tensor:
@@ -22,7 +29,8 @@ def constant_velocity(batch: Batch) -> torch.Tensor:
     state, at the batch's waypoint times."""
     p = batch.perceived  # (B, A, 6) [x, y, cos, sin, v, a]
     W = batch.future.shape[3]
-    t = (torch.arange(1, W + 1, dtype=p.dtype) * 0.1)[None, :] * batch.waypoint_stride[:, None]
+    t = (torch.arange(1, W + 1, dtype=p.dtype, device=p.device) * DT)[None, :] \
+        * batch.waypoint_stride[:, None]
     d = p[..., 4:5] * t[:, None, :]  # (B, A, W)
     return torch.stack([p[..., 0:1] + d * p[..., 2:3], p[..., 1:2] + d * p[..., 3:4]], -1)
 
@@ -31,9 +39,11 @@ def constant_velocity(batch: Batch) -> torch.Tensor:
 def open_loop(model, batches: Iterable[Batch]) -> dict[str, float]:
     """Ego ADE / FDE (metres) of the model and of constant velocity, over valid waypoints."""
     model.eval()
+    device = model_device(model)
     sums = dict(ade=0.0, fde=0.0, cv_ade=0.0, cv_fde=0.0, react_ade=0.0, react_cv_ade=0.0)
     n = nf = nr = 0
     for b in batches:
+        b = b.to(device)
         tr = rollout(model, b, horizon=0, policy="greedy", rewards=False)
         gt = b.future[:, :, 0, :, :2]
         gv = b.future_valid[:, :, 0]
@@ -73,10 +83,12 @@ def rollout_eval(model, batches: Iterable[Batch], *, policy: str = "greedy",
                  ) -> dict[str, float]:
     """Mean reward terms and safety figures of latent rollouts over held-out batches."""
     model.eval()
-    gen = torch.Generator().manual_seed(seed)
+    device = model_device(model)
+    gen = torch.Generator(device=device).manual_seed(seed)
     acc: dict[str, float] = {}
     count = 0
     for b in batches:
+        b = b.to(device)
         tr = rollout(model, b, policy=policy, group_size=group_size, ego_mode=ego_mode,
                      select_planners=select_planners, background=background,
                      reward_config=reward_config, generator=gen)

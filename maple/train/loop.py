@@ -246,6 +246,8 @@ def run_loop(
             if batch is _END:
                 raise MapleError(f"the batch iterator of stage {stage} ended at step {step}")
             data_s = time.perf_counter() - t0  # waiting for the batch (loader or building)
+            if dist.device.type != "cpu" and hasattr(batch, "to"):
+                batch = batch.to(dist.device, non_blocking=True)
 
             # Forward, check, backward, clip, update.
             out = step_fn(ddp_model, batch, step)

@@ -202,7 +202,8 @@ def planning_terms(trace: RolloutTrace, batch: Batch, cfg: LossConfig) -> dict[s
             continue
         # every other agent, excluding the planned agent itself
         excl = torch.ones(n, A, dtype=torch.bool, device=fut.device)
-        excl[torch.arange(n), torch.arange(sl.start, sl.stop)] = False
+        dev = fut.device
+        excl[torch.arange(n, device=dev), torch.arange(sl.start, sl.stop, device=dev)] = False
         o = others[:, None].expand(B, n, R, A, W, 2).reshape(-1, A, W, 2)
         o_v = (ov[:, None] & excl[None, :, None, :, None]).reshape(-1, A, W)
         edges = batch.edge_points[:, None, None].expand(B, n, R, E, P, 2).reshape(-1, E, P, 2)

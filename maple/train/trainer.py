@@ -110,11 +110,13 @@ def _detached(fn):
     return run
 
 
-def _stage_fn(stage: str, cfg: TrainConfig, ref_model=None, rank: int = 0):
+def _stage_fn(stage: str, cfg: TrainConfig, ref_model=None, rank: int = 0,
+              device: torch.device | str = "cpu"):
     sc, lc, rc = cfg.stage, cfg.loss, cfg.reward
     state: dict = {}
     k = max(1, sc.rl_inner_iters)
-    gen = torch.Generator().manual_seed(cfg.data.seed * 1000 + 7 + rank)
+    # RL draws on the model's device (a CUDA rollout needs a CUDA generator)
+    gen = torch.Generator(device=device).manual_seed(cfg.data.seed * 1000 + 7 + rank)
 
     def step_fn(model, batch, step: int) -> StepOutput:
         # through model(...) so that a DDP wrapper sees the forward pass
@@ -206,7 +208,7 @@ def train(cfg: TrainConfig, stage: Stage = "all", *, resume: bool = False,
                 logger.info("stage %s starts from %s", st, start)
             ref = None
             if st == "rl" and cfg.loss.kl_beta > 0:
-                ref = copy.deepcopy(model).eval()
+                ref = copy.deepcopy(model).to(dist.device).eval()
                 for p in ref.parameters():
                     p.requires_grad_(False)
             loop_cfg = getattr(cfg, st)
@@ -216,8 +218,10 @@ def train(cfg: TrainConfig, stage: Stage = "all", *, resume: bool = False,
                 loop_cfg = replace(loop_cfg, ddp_find_unused=True)  # heads idle in a stage
             repeat = cfg.stage.rl_inner_iters if st == "rl" else 1
             batches = batch_stream(train_ds, cfg.data.batch_size, cfg.data.seed, dist, repeat,
-                                   workers=cfg.data.loader_workers, prefetch=cfg.data.prefetch)
-            res = run_loop(loop_cfg, model, _stage_fn(st, cfg, ref, dist.rank), batches,
+                                   workers=cfg.data.loader_workers, prefetch=cfg.data.prefetch,
+                                   pin_memory=dist.device.type == "cuda")
+            res = run_loop(loop_cfg, model, _stage_fn(st, cfg, ref, dist.rank, dist.device),
+                           batches,
                            out_dir=run / st, stage=st, dist=dist, observers=observers,
                            resume=resume, meta={**meta, "run_id": f"{cfg.name}-{st}"})
             entry = {"checkpoint": str(res.checkpoint), "steps": res.step,
