@@ -2,10 +2,10 @@
 
 :class:`PlannerPool` holds the ego planner P^e (pool id 0, ``K`` modes: one per navigation
 command) and the ``N_P`` behaviour planners P^1..P^N_P (pool ids 1..N_P, one mode each), each
-with its own weights, and computes all of them together: every linear map is one matmul for
-all ``1 + N_P`` planners (``(rows, d_in) @ (d_in, n * d_out)``) followed by a gather of each
-row's planner (:class:`GroupedLinear`), so the ego's modes and a reactive scene's mix of
-planners cost one call per layer, not a call per planner.
+with its own weights, and computes all of them together: every linear map is one grouped
+matmul over the rows of all ``1 + N_P`` planners (:class:`GroupedLinear`, weights
+``(n, d_in, d_out)``), so the ego's modes and a scene's mix of reactive planners cost one call
+per layer, not a call per planner.
 
 Per controlled agent (a token ``h`` (D,) and its pool id):
 
@@ -15,7 +15,8 @@ Per controlled agent (a token ``h`` (D,) and its pool id):
   cumulative sum gives waypoints in the agent's own frame (origin at its current position, +x
   along its heading), as a residual to an anchor trajectory when one is given (the rollout
   anchors on constant velocity, a standard prior in motion forecasting). The ego decodes its
-  one latent under each of its ``K`` mode embeddings; behaviour planners share one embedding.
+  one latent under each of its ``K`` mode embeddings (or only the mode it follows); behaviour
+  planners share one embedding.
 
 The GRU is the standard one (``r``, ``u`` gates, candidate ``c``; input ``[z, mode, previous
 offset]``). Its input projection is split into the part that is constant over the waypoints
@@ -23,6 +24,12 @@ offset]``). Its input projection is split into the part that is constant over th
 the previous hidden state, so its projection is folded into the recurrent matmul
 (:meth:`PlannerPool.gru_weights`): one grouped matmul per waypoint, and the output layer runs
 once on all waypoints. This is the same function as feeding the offsets back step by step.
+
+Grouped matmuls (:class:`Grouping`): rows are sorted by planner once per planner assignment
+and go through ``torch._grouped_mm`` (each planner's rows times its own weights: no wasted
+work), where this torch build runs it for the device and dtype in eager mode; otherwise (and
+inside ``torch.compile``) every row is multiplied by all planners' weights side by side and
+its own columns are gathered. Both give the same values.
 """
 
 from __future__ import annotations
@@ -36,32 +43,113 @@ from torch import Tensor, nn
 
 LatentMode = Literal["posterior", "prior_mean", "prior_sample"]
 
+_GROUPED_MM_OK: dict[tuple[str, torch.dtype], bool] = {}
+
+
+def _aligned(t: Tensor) -> bool:
+    """Rows and matrices that ``torch._grouped_mm`` takes: unit last stride, the other strides
+    and the start on 16-byte boundaries."""
+    unit = max(1, 16 // t.element_size())
+    return (t.stride(-1) == 1 and all(st % unit == 0 for st in t.stride()[:-1])
+            and t.storage_offset() % unit == 0 and t.shape[-1] % unit == 0)
+
+
+def grouped_mm_available(device: torch.device, dtype: torch.dtype) -> bool:
+    """Whether ``torch._grouped_mm`` (forward and backward, 2-D rows times 3-D weights with
+    row offsets) runs here for ``device`` and ``dtype`` (probed once with a tiny product).
+    Products whose sizes or strides it does not take fall back per call
+    (:meth:`Grouping.matmul`)."""
+    key = (device.type, dtype)
+    if key not in _GROUPED_MM_OK:
+        ok = hasattr(torch, "_grouped_mm")
+        if ok:
+            try:
+                with torch.inference_mode(False), torch.enable_grad():
+                    a = torch.ones(3, 8, device=device, dtype=dtype, requires_grad=True)
+                    b = torch.ones(2, 8, 8, device=device, dtype=dtype, requires_grad=True)
+                    offs = torch.tensor([1, 3], device=device, dtype=torch.int32)
+                    y = torch._grouped_mm(a, b, offs=offs)
+                    (y * torch.ones_like(y)).sum().backward()
+                    ok = bool(torch.allclose(y.detach().float(),
+                                             torch.full((3, 8), 8.0, device=device)))
+            except (RuntimeError, NotImplementedError, TypeError):
+                ok = False
+        _GROUPED_MM_OK[key] = ok
+    return _GROUPED_MM_OK[key]
+
+
+@dataclass
+class Grouping:
+    """Rows of one kind grouped by planner: ``idx`` (R,) planner of each row in the caller's
+    order. With ``fast``, rows run in planner order: ``perm`` (R,) the caller's rows in that
+    order, ``inv`` its inverse, ``offs`` (n,) int32 end offsets of the planners' row blocks,
+    ``sidx`` (R,) the planner of each row in that order; else rows stay in the caller's order
+    and ``sidx`` is ``idx``."""
+
+    idx: Tensor
+    n: int
+    fast: bool
+    perm: Tensor | None
+    inv: Tensor | None
+    offs: Tensor | None
+    sidx: Tensor
+
+    @staticmethod
+    def of(idx: Tensor, n: int, fast: bool) -> Grouping:
+        if not fast:
+            return Grouping(idx, n, False, None, None, None, idx)
+        sidx, perm = torch.sort(idx, stable=True)
+        inv = torch.empty_like(perm)
+        inv[perm] = torch.arange(perm.shape[0], device=perm.device)
+        offs = torch.bincount(idx, minlength=n).cumsum(0).to(torch.int32)
+        return Grouping(idx, n, True, perm, inv, offs, sidx)
+
+    def repeated(self, k: int) -> Grouping:
+        """The grouping of every row repeated ``k`` times in a row (its waypoints)."""
+        sidx = self.sidx.repeat_interleave(k)
+        if not self.fast:
+            return Grouping(sidx, self.n, False, None, None, None, sidx)
+        return Grouping(self.idx.repeat_interleave(k), self.n, True, None, None,
+                        self.offs * k, sidx)
+
+    def enter(self, x: Tensor) -> Tensor:
+        """Rows (R, ...) in the caller's order -> the grouping's order."""
+        return x[self.perm] if self.fast else x
+
+    def leave(self, y: Tensor) -> Tensor:
+        """Rows in the grouping's order -> the caller's order."""
+        return y[self.inv] if self.fast else y
+
+    def matmul(self, x: Tensor, weight: Tensor) -> Tensor:
+        """``x`` (R, d_in) (grouping order) times each row's planner's ``weight`` (n, d_in,
+        d_out) -> (R, d_out)."""
+        if (self.fast and not torch.compiler.is_compiling() and _aligned(x)
+                and _aligned(weight)):
+            return torch._grouped_mm(x, weight, offs=self.offs)
+        n, d_in, d_out = weight.shape
+        side = weight.transpose(0, 1).reshape(d_in, n * d_out)  # every planner side by side
+        sel = self.sidx[:, None] * d_out + torch.arange(d_out, device=x.device)
+        return torch.mm(x, side).gather(1, sel)
+
+    def bias(self, bias: Tensor) -> Tensor:
+        """Each row's planner's bias (R, d_out) from ``bias`` (n, d_out)."""
+        return bias[self.sidx]
+
 
 class GroupedLinear(nn.Module):
-    """``n`` independent linear maps; row i uses map ``idx[i]``. ``weight`` (d_in, n * d_out)
-    holds the maps side by side, ``bias`` (n, d_out)."""
+    """``n`` independent linear maps: ``weight`` (n, d_in, d_out), ``bias`` (n, d_out); row
+    i uses map ``idx[i]`` of its :class:`Grouping`."""
 
     def __init__(self, n: int, d_in: int, d_out: int):
         super().__init__()
         self.n, self.d_out = n, d_out
-        self.weight = nn.Parameter(torch.empty(d_in, n * d_out))
+        self.weight = nn.Parameter(torch.empty(n, d_in, d_out))
         self.bias = nn.Parameter(torch.zeros(n, d_out))
         nn.init.uniform_(self.weight, -1 / math.sqrt(d_in), 1 / math.sqrt(d_in))
 
-    def forward(self, x: Tensor, sel: Tensor) -> Tensor:
-        """``x`` (R, d_in); ``sel`` (R, d_out) column indices from :func:`group_columns`."""
-        return grouped_matmul(x, self.weight, self.bias.reshape(-1), sel)
-
-
-def group_columns(idx: Tensor, d_out: int) -> Tensor:
-    """Column indices (R, d_out) of each row's map in an ``(R, n * d_out)`` grouped product,
-    for planner indices ``idx`` (R,)."""
-    return idx[:, None] * d_out + torch.arange(d_out, device=idx.device)
-
-
-def grouped_matmul(x: Tensor, weight: Tensor, bias: Tensor, sel: Tensor) -> Tensor:
-    """``x @ weight + bias`` for all maps, then each row's own columns ``sel``: (R, d_out)."""
-    return torch.addmm(bias, x, weight).gather(1, sel)
+    def forward(self, x: Tensor, g: Grouping) -> Tensor:
+        """``x`` (R, d_in) in ``g``'s order -> (R, d_out)."""
+        return g.matmul(x, self.weight) + g.bias(self.bias)
 
 
 class GroupedMLP(nn.Module):
@@ -70,8 +158,8 @@ class GroupedMLP(nn.Module):
         self.l1 = GroupedLinear(n, d_in, d_hidden)
         self.l2 = GroupedLinear(n, d_hidden, d_out)
 
-    def forward(self, x: Tensor, sel1: Tensor, sel2: Tensor) -> Tensor:
-        return self.l2(torch.nn.functional.gelu(self.l1(x, sel1)), sel2)
+    def forward(self, x: Tensor, g: Grouping) -> Tensor:
+        return self.l2(torch.nn.functional.gelu(self.l1(x, g)), g)
 
 
 @dataclass
@@ -86,9 +174,9 @@ class PlannerRows:
     ego_rows: int
     slot_of_row: Tensor  # (Rd,) controlled slot of each decoder row of a sample
     mode_of_row: Tensor  # (Rd,) mode-embedding row (ego modes 0..K-1, behaviour K; E = 1: 0)
-    sel: dict[int, Tensor]  # d_out -> (N * Nc, d_out) columns of the agent rows
-    dsel: dict[int, Tensor]  # d_out -> (N * Rd, d_out) columns of the decoder rows
-    wsel: Tensor  # (N * Rd * W, 2) output-layer columns, rows in (row, waypoint) order
+    agents: Grouping  # the N * Nc agent rows
+    decoder: Grouping  # the N * Rd decoder rows
+    waypoints: Grouping  # the N * Rd * W decoder outputs, (row, waypoint) order
 
     @property
     def num_controlled(self) -> int:
@@ -98,9 +186,9 @@ class PlannerRows:
 @dataclass
 class GRUWeights:
     """The decoder's recurrent maps with the fed-back offset folded in (see the module
-    docstring), side by side for all planners: ``w0`` / ``b0`` the first waypoint's (previous
-    offset 0), ``w`` / ``b`` the later ones'; columns per planner ``[ru (2H) | c_x (H) |
-    c_h (H)]``; weights (H, n * 4H), biases (n * 4H,)."""
+    docstring), per planner: ``w0`` / ``b0`` the first waypoint's (previous offset 0), ``w`` /
+    ``b`` the later ones'; columns ``[ru (2H) | c_x (H) | c_h (H)]``; weights (n, H, 4H),
+    biases (n, 4H)."""
 
     w0: Tensor
     b0: Tensor
@@ -112,10 +200,10 @@ class GRUWeights:
 class PoolOutput:
     """Planner outputs of N samples with Nc controlled slots (slot 0 the ego): ``ego`` (N, E, W,
     2) the ego's modes (E = K, or 1: the followed mode) and ``traj`` (N, Nc - 1, W, 2) the
-    reactive plans, in each agent's frame;
-    ``mu_p``, ``logsig_p`` prior and ``mu_q``, ``logsig_q`` posterior (N, Nc, L) (posterior None
-    without a target); ``z`` (N, Nc, L) the latents decoded; ``logp_z`` (N, Nc) their
-    log-density under the prior (the RL action log-probability; zeros unless asked for)."""
+    reactive plans, in each agent's frame; ``mu_p``, ``logsig_p`` prior and ``mu_q``,
+    ``logsig_q`` posterior (N, Nc, L) (posterior None without a target); ``z`` (N, Nc, L) the
+    latents decoded; ``logp_z`` (N, Nc) their log-density under the prior (the RL action
+    log-probability; zeros unless asked for)."""
 
     ego: Tensor
     traj: Tensor
@@ -154,53 +242,53 @@ class PlannerPool(nn.Module):
         self.outp = GroupedLinear(n, hidden, 2)
 
     # ---- index tables and folded weights (once per rollout) ---------------------------------
-    def rows(self, pid: Tensor, all_ego_modes: bool = True) -> PlannerRows:
+    def rows(self, pid: Tensor, all_ego_modes: bool = True, grouped_mm: bool | None = None,
+             dtype: torch.dtype = torch.float32) -> PlannerRows:
         """The index tables of assignment ``pid`` (N, Nc) (pool ids; slot 0 must be 0; padding
         slots may hold any valid id). ``all_ego_modes``: decode every ego mode, else only the
-        one the ego follows (passed to :meth:`forward` as ``ego_mode``)."""
+        one the ego follows (passed to :meth:`forward` as ``ego_mode``). ``grouped_mm``: run
+        the grouped matmuls through ``torch._grouped_mm`` (None: where it runs for the device
+        and ``dtype``; False under ``torch.compile``)."""
         N, Nc = pid.shape
         dev = pid.device
-        K, W, L, H = self.K, self.W, self.L, self.Hg
+        K, W = self.K, self.W
+        fast = grouped_mm_available(dev, dtype) if grouped_mm is None else grouped_mm
         E = K if all_ego_modes else 1
         slot = torch.cat([torch.zeros(E, dtype=torch.int64, device=dev),
                           torch.arange(1, Nc, device=dev)])
         mode = torch.cat([torch.arange(E, device=dev),
                           torch.full((Nc - 1,), K, dtype=torch.int64, device=dev)])
-        flat = pid.reshape(-1)
-        dflat = pid[:, slot].reshape(-1)
-        sel = {d: group_columns(flat, d) for d in {2 * L, self.prior.l1.d_out, H}}
-        dsel = {d: group_columns(dflat, d) for d in {3 * H, 4 * H}}
-        wsel = group_columns(dflat.repeat_interleave(W), 2)
-        return PlannerRows(pid, E, slot, mode, sel, dsel, wsel)
+        agents = Grouping.of(pid.reshape(-1), self.n, fast)
+        decoder = Grouping.of(pid[:, slot].reshape(-1), self.n, fast)
+        return PlannerRows(pid, E, slot, mode, agents, decoder, decoder.repeated(W))
 
     def gru_weights(self) -> GRUWeights:
         """The recurrent maps of every planner with the previous offset's projection folded
         in: with ``prev = hid @ Wo + bo`` and the offset rows ``Wp`` of the input map,
         ``prev @ Wp = hid @ (Wo Wp) + bo Wp``."""
-        n, H, L = self.n, self.Hg, self.L
-        wh = self.gh.weight.view(H, n, 3 * H)
-        bh = self.gh.bias  # (n, 3H)
-        wp = self.gx.weight[2 * L:].view(2, n, 3 * H).transpose(0, 1)  # (n, 2, 3H)
-        wo = self.outp.weight.view(H, n, 2).transpose(0, 1)  # (n, H, 2)
-        wf = torch.bmm(wo, wp).transpose(0, 1)  # (H, n, 3H): hid -> the offset's input part
+        H, L = self.Hg, self.L
+        wh, bh = self.gh.weight, self.gh.bias  # (n, H, 3H), (n, 3H)
+        wp = self.gx.weight[:, 2 * L:]  # (n, 2, 3H): the previous offset's rows
+        wf = torch.bmm(self.outp.weight, wp)  # (n, H, 3H)
         bf = torch.bmm(self.outp.bias[:, None], wp)[:, 0]  # (n, 3H)
-        zero_w = wh.new_zeros(H, n, H)
-        zero_b = bh.new_zeros(n, H)
-        w0 = torch.cat([wh[..., :2 * H], zero_w, wh[..., 2 * H:]], -1)
-        b0 = torch.cat([bh[:, :2 * H], zero_b, bh[:, 2 * H:]], -1)
+        w0 = torch.cat([wh[..., :2 * H], torch.zeros_like(wh[..., :H]), wh[..., 2 * H:]], -1)
+        b0 = torch.cat([bh[:, :2 * H], torch.zeros_like(bh[:, :H]), bh[:, 2 * H:]], -1)
         w = torch.cat([wh[..., :2 * H] + wf[..., :2 * H], wf[..., 2 * H:], wh[..., 2 * H:]], -1)
         b = torch.cat([bh[:, :2 * H] + bf[:, :2 * H], bf[:, 2 * H:], bh[:, 2 * H:]], -1)
-        return GRUWeights(w0.reshape(H, -1), b0.reshape(-1), w.reshape(H, -1), b.reshape(-1))
+        return GRUWeights(w0, b0, w, b)
 
     # ---- parts -------------------------------------------------------------------------------
     def _split(self, y: Tensor) -> tuple[Tensor, Tensor]:
         mu, ls = y.chunk(2, dim=-1)
         return mu, ls.clamp(-self.clamp, self.clamp)
 
+    def _mlp(self, mlp: GroupedMLP, x: Tensor, g: Grouping) -> tuple[Tensor, Tensor]:
+        return self._split(g.leave(mlp(g.enter(x), g)))
+
     def decode(self, h: Tensor, z: Tensor, rows: PlannerRows, gru: GRUWeights | None = None,
                ego_mode: Tensor | None = None) -> Tensor:
-        """GRU decoder: tokens ``h`` and latents ``z`` (N * Nc, ·) of the agent rows ->
-        waypoint offsets (N, Rd, W, 2) of the decoder rows (the ego's modes, then the
+        """GRU decoder: tokens ``h`` (N * Nc, D) and latents ``z`` (N * Nc, L) of the agent
+        rows -> waypoint offsets (N, Rd, W, 2) of the decoder rows (the ego's modes, then the
         reactive slots), in each agent's frame. ``ego_mode`` (N,): the ego's mode when
         ``rows`` decode only that one."""
         gru = self.gru_weights() if gru is None else gru
@@ -208,9 +296,7 @@ class PlannerPool(nn.Module):
         N = h.shape[0] // Nc
         H, L, W = self.Hg, self.L, self.W
         Rd = rows.slot_of_row.shape[0]
-        hid = torch.tanh(self.h0(h, rows.sel[H])).view(N, Nc, H)[:, rows.slot_of_row]
-        hid = hid.reshape(N * Rd, H)
-        zr = z.view(N, Nc, L)[:, rows.slot_of_row]  # (N, Rd, L)
+        g = rows.decoder
         if rows.ego_rows == 1:
             if ego_mode is None:
                 raise ValueError("these rows decode one ego mode: pass ego_mode")
@@ -218,23 +304,27 @@ class PlannerPool(nn.Module):
             mr = self.mode_emb[midx]  # (N, Rd, L)
         else:
             mr = self.mode_emb[rows.mode_of_row].expand(N, Rd, L)
+        # the decoder rows' inputs [h | z | mode], in the grouping's order
+        inp = torch.cat([h.view(N, Nc, -1)[:, rows.slot_of_row],
+                         z.view(N, Nc, L)[:, rows.slot_of_row], mr], -1)
+        inp = g.enter(inp.reshape(N * Rd, -1))
+        D = h.shape[-1]
+        hid = torch.tanh(self.h0(inp[:, :D], g))  # (N*Rd, H)
         # the input map's constant part ([z, mode]), placed in the [ru | c_x | c_h] columns
-        wx = self.gx.weight[:2 * L]
-        cx = grouped_matmul(torch.cat([zr, mr], -1).reshape(N * Rd, 2 * L), wx,
-                            self.gx.bias.reshape(-1), rows.dsel[3 * H])  # (N*Rd, 3H)
+        cx = g.matmul(inp[:, D:], self.gx.weight[:, :2 * L]) + g.bias(self.gx.bias)
         cx = torch.nn.functional.pad(cx, (0, H))
+        c0, c1 = cx + g.bias(gru.b0), cx + g.bias(gru.b)
         hids = []
         for k in range(W):
-            y = grouped_matmul(hid, gru.w0 if k == 0 else gru.w, gru.b0 if k == 0 else gru.b,
-                               rows.dsel[4 * H]) + cx
+            y = g.matmul(hid, gru.w0 if k == 0 else gru.w) + (c0 if k == 0 else c1)
             y_ru, y_cx, y_ch = y.split((2 * H, H, H), 1)
             r, u = torch.sigmoid(y_ru).chunk(2, 1)
             c = torch.tanh(torch.addcmul(y_cx, r, y_ch))
             hid = torch.addcmul(c, u, hid - c)
             hids.append(hid)
         hs = torch.stack(hids, 1).reshape(N * Rd * W, H)
-        off = grouped_matmul(hs, self.outp.weight, self.outp.bias.reshape(-1), rows.wsel)
-        return (off.view(N, Rd, W, 2) * self.step_scale).cumsum(2)
+        off = self.outp(hs, rows.waypoints).view(N * Rd, W, 2)
+        return (g.leave(off).view(N, Rd, W, 2) * self.step_scale).cumsum(2)
 
     def forward(self, h: Tensor, rows: PlannerRows, target: Tensor | None = None,
                 target_valid: Tensor | None = None, latent: LatentMode = "prior_mean",
@@ -255,14 +345,14 @@ class PlannerPool(nn.Module):
         N, Nc, D = h.shape
         L = self.L
         hf = h.reshape(N * Nc, D)
-        mu_p, ls_p = self._split(self.prior(hf, rows.sel[D], rows.sel[2 * L]))
+        mu_p, ls_p = self._mlp(self.prior, hf, rows.agents)
         mu_q = ls_q = None
         if target is not None:
             tv = target_valid.to(h.dtype)
             res = target if base is None else target - base
             tin = torch.cat([(res / pos_scale * tv[..., None]).flatten(2), tv], -1)
             x = torch.cat([h, tin], -1).reshape(N * Nc, -1)
-            mu_q, ls_q = self._split(self.post(x, rows.sel[D], rows.sel[2 * L]))
+            mu_q, ls_q = self._mlp(self.post, x, rows.agents)
         if z_given is not None:
             z = z_given.detach().reshape(N * Nc, L)
         elif latent == "posterior":
@@ -298,8 +388,9 @@ class PlannerPool(nn.Module):
     def merge_legacy(state: dict[str, Tensor], prefix_ego: str, prefix_pool: str,
                      prefix_new: str) -> dict[str, Tensor]:
         """A state dict with the earlier two-module layout (``ego_planner.*`` with one planner
-        and K modes, ``planners.*`` with N_P planners and one mode) merged into this one's
-        (``planner_pool.*``: weights side by side, ego first; mode embeddings stacked)."""
+        and K modes, ``planners.*`` with N_P planners and one mode, each linear map's weights
+        side by side as (d_in, n * d_out)) in this one's (``planner_pool.*``: ego first; weights
+        (n, d_in, d_out); mode embeddings stacked). Values unchanged."""
         ego = {k[len(prefix_ego):]: v for k, v in state.items() if k.startswith(prefix_ego)}
         pool = {k[len(prefix_pool):]: v for k, v in state.items() if k.startswith(prefix_pool)}
         if not ego or set(ego) != set(pool):
@@ -308,6 +399,10 @@ class PlannerPool(nn.Module):
                if not (k.startswith(prefix_ego) or k.startswith(prefix_pool))}
         for name, e in ego.items():
             p = pool[name]
-            axis = 1 if name.endswith(".weight") else 0
-            out[prefix_new + name] = torch.cat([e, p], axis)
+            if name.endswith(".weight"):
+                n = 1 + p.shape[1] // e.shape[1]
+                w = torch.cat([e, p], 1)  # (d_in, n * d_out)
+                out[prefix_new + name] = w.view(w.shape[0], n, -1).transpose(0, 1).contiguous()
+            else:  # biases (n, d_out) and mode embeddings (modes, L)
+                out[prefix_new + name] = torch.cat([e, p], 0)
         return out
