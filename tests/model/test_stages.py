@@ -35,10 +35,9 @@ def test_sft_terms(tiny_batch):
     for k in ("plan_ego", "plan_ego/kl", "plan_ego/mse", "plan_react", "bg_mot", "state"):
         assert k in terms, k
     loss.backward()
-    pool = model.planner_pool  # weights side by side: the ego's columns first
-    d = pool.post.l1.d_out
-    assert pool.post.l1.weight.grad[:, :d].abs().sum() > 0  # the ego planner
-    assert pool.prior.l1.weight.grad[:, d:].abs().sum() > 0  # behaviour planners
+    pool = model.planner_pool  # weights (n, d_in, d_out): planner 0 is the ego's
+    assert pool.post.l1.weight.grad[0].abs().sum() > 0  # the ego planner
+    assert pool.prior.l1.weight.grad[1:].abs().sum() > 0  # behaviour planners
     assert trace.horizon == tiny_batch.rollout_steps.shape[1] - 1
 
 
