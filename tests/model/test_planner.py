@@ -4,7 +4,6 @@ checkpoints of the earlier two-module layout."""
 from __future__ import annotations
 
 import torch
-
 from torch import Tensor
 
 from maple.model.planner import PlannerPool, grouped_mm_available
