@@ -431,6 +431,8 @@ def rollout(
     sample_posterior: bool = True,
     ego_modes: EgoModes = "all",
     compiled: bool = False,
+    context=None,
+    aux: bool = True,
 ) -> RolloutTrace:
     """Rolls ``batch`` forward ``horizon`` steps (default: the batch's T) in latent space.
 
@@ -456,6 +458,9 @@ def rollout(
     modes neither drive nor get a loss). ``compiled``:
     run each frame's transition and decoding through ``torch.compile`` (:mod:`maple.compile`;
     the same computation, compiled once per model and option set; eager is the reference).
+    ``context``: the batch's :meth:`MapleModel.encode` when the caller already has it (two
+    rollouts of one batch share one prefix encoding); ``aux``: also run the perception heads on
+    the context (the trace's ``aux``; pretraining's losses need them, later stages do not).
     """
     T = batch.rollout_steps.shape[1] - 1 if horizon is None else int(horizon)
     if T < 0 or T > batch.rollout_steps.shape[1] - 1:
@@ -467,8 +472,8 @@ def rollout(
     G = int(group_size)
     NR, NP = batch.num_reactive, model.num_planners
     Nc = 1 + NR
-    ctx = model.encode(batch)
-    aux = model.aux_heads(ctx)
+    ctx = model.encode(batch) if context is None else context
+    aux_out = model.aux_heads(ctx) if aux else {}
     rep = lambda t: _rep(t, G)  # noqa: E731
     mask = rep(ctx.agent_mask)  # (N, A)
     cache = model.backbone.begin_steps(model.repeat_cache(ctx.cache, G), mask)
@@ -592,7 +597,7 @@ def rollout(
         motion=st("motion", 2), motion_logits=st("motion_logits", 2),
         motion_mode=st("motion_mode", 2), logp=logp_all, step_mask=step_mask,
         logp_latent=logp_latent, logp_mode=logp_mode, logp_planner=logp_planner,
-        latents=st("latents", 2), collision=empty, ttc=empty, aux=aux)
+        latents=st("latents", 2), collision=empty, ttc=empty, aux=aux_out)
     if rewards and T > 0:  # the reward terms hold the collisions and TTC: computed once
         trace.rewards = trace_rewards(trace, batch, reward_config)
         trace.collision, trace.ttc = trace.rewards.collision, trace.rewards.ttc

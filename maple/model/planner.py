@@ -101,7 +101,9 @@ class Grouping:
         sidx, perm = torch.sort(idx, stable=True)
         inv = torch.empty_like(perm)
         inv[perm] = torch.arange(perm.shape[0], device=perm.device)
-        offs = torch.bincount(idx, minlength=n).cumsum(0).to(torch.int32)
+        counts = torch.zeros(n, dtype=torch.int64, device=idx.device).scatter_add_(
+            0, idx, torch.ones_like(idx))  # (no host sync, unlike bincount)
+        offs = counts.cumsum(0).to(torch.int32)
         return Grouping(idx, n, True, perm, inv, offs, sidx)
 
     def repeated(self, k: int) -> Grouping:

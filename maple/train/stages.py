@@ -224,7 +224,8 @@ def sft_step(
     model, batch: Batch, loss_cfg: LossConfig, cfg: StageConfig
 ) -> tuple[Tensor, dict[str, Tensor], RolloutTrace]:
     trace = rollout(model, batch, policy="teacher", background=cfg.sft_background,
-                    rewards=False, sample_posterior=cfg.sample_posterior, ego_modes="followed")
+                    rewards=False, sample_posterior=cfg.sample_posterior, ego_modes="followed",
+                    aux=False)
     terms = planning_terms(trace, batch, loss_cfg)
     Nc = trace.num_controlled
     R = trace.horizon + 1
@@ -259,6 +260,7 @@ def rl_rollout(
     reward_cfg=None,
     generator: torch.Generator | None = None,
     replay: RolloutTrace | None = None,
+    context=None,
 ) -> RolloutTrace:
     return rollout(
         model,
@@ -273,6 +275,8 @@ def rl_rollout(
         generator=generator,
         replay=replay,
         ego_modes="followed",
+        context=context,
+        aux=False,
     )
 
 
@@ -289,7 +293,8 @@ def rl_step(
 ) -> tuple[Tensor, dict[str, Tensor], RolloutTrace]:
     """One GRPO loss. ``replay``/``old_logp``: re-evaluate a previous group's actions under the
     current parameters (inner iterations with the clipped ratio)."""
-    trace = rl_rollout(model, batch, cfg, reward_cfg, generator, replay)
+    ctx = model.encode(batch)  # shared by the group's rollouts and the SFT anchor
+    trace = rl_rollout(model, batch, cfg, reward_cfg, generator, replay, context=ctx)
     B, G = batch.batch_size, cfg.rl_group_size
     R = trace.horizon + 1
     rw = trace.rewards if replay is None else replay.rewards
@@ -305,7 +310,7 @@ def rl_step(
     terms = dict(grpo_loss(logp, adv, mask, old_logp=old_logp, ref_logp=ref, cfg=loss_cfg))
     loss = terms["rl"]
     if cfg.rl_plan_anchor > 0:
-        anchor, aterms, _ = sft_anchor(model, batch, loss_cfg)
+        anchor, aterms, _ = sft_anchor(model, batch, loss_cfg, context=ctx)
         terms["rl/plan_anchor"] = anchor
         loss = loss + cfg.rl_plan_anchor * anchor
     for k, v in rw.as_metrics().items():
@@ -314,9 +319,10 @@ def rl_step(
     return loss, terms, trace
 
 
-def sft_anchor(model, batch: Batch, loss_cfg: LossConfig):
-    """The ego and reactive planning loss at frame 0 (keeps RL close to the data)."""
+def sft_anchor(model, batch: Batch, loss_cfg: LossConfig, context=None):
+    """The ego and reactive planning loss at frame 0 (keeps RL close to the data);
+    ``context``: the batch's encoding when the caller has it."""
     trace = rollout(model, batch, horizon=0, policy="teacher", rewards=False,
-                    sample_posterior=False, ego_modes="followed")
+                    sample_posterior=False, ego_modes="followed", context=context, aux=False)
     t = planning_terms(trace, batch, loss_cfg)
     return t.get("plan_ego", 0.0) + t.get("plan_react", 0.0), t, trace
