@@ -48,7 +48,15 @@ def _sdpa_cpu_flops(query, key, value, *args, out_shape=None, **kwargs) -> int:
     return sdpa_flop_count(query, key, value)  # shapes (FlopCounterMode maps tensors to them)
 
 
+def _grouped_mm_flops(a_shape, b_shape, *args, out_shape=None, **kwargs) -> int:
+    """``torch._grouped_mm`` of rows (R, K) by per-group weights (n, K, O): each row is
+    multiplied by its own group's matrix only, 2 R K O (FlopCounterMode has no formula)."""
+    return 2 * a_shape[0] * a_shape[1] * b_shape[-1]
+
+
 SDPA_CPU = {torch.ops.aten._scaled_dot_product_flash_attention_for_cpu: _sdpa_cpu_flops}
+if hasattr(torch.ops.aten, "_grouped_mm"):
+    SDPA_CPU[torch.ops.aten._grouped_mm] = _grouped_mm_flops
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

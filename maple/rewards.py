@@ -37,6 +37,7 @@ from maple.geometry import (
     TTC_INFRACTION,
     min_ttc,
     pairwise_overlap,
+    pairwise_overlap_and_ttc,
     polyline_lengths,
     project_to_polyline,
 )
@@ -334,6 +335,20 @@ def agent_ttc(states: Tensor, valid: Tensor, size: Tensor, *, horizon: float, st
     return ttc.transpose(1, 2)
 
 
+def agent_contacts(states: Tensor, valid: Tensor, size: Tensor, *, horizon: float,
+                   step: float, tol: float | None = None) -> tuple[Tensor, Tensor]:
+    """:func:`agent_collisions` and :func:`agent_ttc` in one pass over the agent pairs (the
+    same values), (N, A, R) each."""
+    s = states.transpose(1, 2)  # (N, R, A, 5)
+    v = valid.transpose(1, 2)
+    hit, ttc = pairwise_overlap_and_ttc(s[..., :2], s[..., 2], s[..., 3], size[:, None, :, 0],
+                                        size[:, None, :, 1], v, horizon=horizon, dt=step,
+                                        tol=tol)
+    ttc = ttc.amin(-1) if ttc.shape[-1] else ttc.sum(-1)
+    ttc = torch.where(v, ttc, torch.full_like(ttc, math.inf))
+    return hit.any(-1).transpose(1, 2), ttc.transpose(1, 2)
+
+
 def horizon_min(ttc: Tensor, valid: Tensor) -> Tensor:
     """Minimum over the rolled-out frames d = 1..T of ``ttc`` (..., R) where valid, (...)."""
     masked = torch.where(valid, ttc, torch.full_like(ttc, math.inf))
@@ -560,9 +575,8 @@ def compute_rewards(inputs: RewardInputs, cfg: RewardConfig = RewardConfig()) ->
     """Every reward term of a batch of rollouts (see :class:`RewardTerms`)."""
     nc = inputs.num_controlled
     states, valid, size = inputs.states, inputs.valid, inputs.size.to(inputs.states.dtype)
-    collision = agent_collisions(states, valid, size, tol=cfg.collision_tol)
-    ttc = agent_ttc(states, valid, size, horizon=cfg.ttc_horizon, step=cfg.ttc_step,
-                    tol=cfg.collision_tol)
+    collision, ttc = agent_contacts(states, valid, size, horizon=cfg.ttc_horizon,
+                                    step=cfg.ttc_step, tol=cfg.collision_tol)
     global_, steps = global_reward(collision, nc, collision_penalty=cfg.collision_penalty,
                                    dtype=states.dtype)
     veh = vehicle_steps(inputs, ttc, cfg)
@@ -585,7 +599,7 @@ def compute_rewards(inputs: RewardInputs, cfg: RewardConfig = RewardConfig()) ->
 
 __all__ = [
     "DESCRIPTOR_NAMES", "RewardConfig", "RewardInputs", "RewardTerms", "VehicleSteps",
-    "agent_collisions", "agent_ttc", "behavior_descriptor", "collision_pairs",
+    "agent_collisions", "agent_contacts", "agent_ttc", "behavior_descriptor", "collision_pairs",
     "compute_rewards", "diversity_reward", "global_reward", "horizon_min",
     "steps_without_collision", "total_return", "vehicle_steps",
 ]

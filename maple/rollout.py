@@ -37,8 +37,7 @@ from maple.rewards import (
     RewardConfig,
     RewardInputs,
     RewardTerms,
-    agent_collisions,
-    agent_ttc,
+    agent_contacts,
     compute_rewards,
 )
 from maple.scene.types import DT
@@ -604,10 +603,9 @@ def rollout(
     else:
         rc = reward_config or RewardConfig()
         with torch.no_grad():
-            trace.collision = agent_collisions(states_all, valid_all, size,
-                                               tol=rc.collision_tol)
-            trace.ttc = agent_ttc(states_all, valid_all, size, horizon=rc.ttc_horizon,
-                                  step=rc.ttc_step, tol=rc.collision_tol)
+            trace.collision, trace.ttc = agent_contacts(
+                states_all, valid_all, size, horizon=rc.ttc_horizon, step=rc.ttc_step,
+                tol=rc.collision_tol)
     return trace
 
 

@@ -372,3 +372,17 @@ def test_no_grad_and_grad_modes():
     assert states.grad is not None and torch.isfinite(states.grad).all()
     with torch.no_grad():
         assert not compute_rewards(inputs).total.requires_grad
+
+
+def test_contacts_in_one_pass_equal_collisions_and_ttc():
+    from maple.rewards import agent_collisions, agent_contacts, agent_ttc
+
+    g = torch.Generator().manual_seed(5)
+    N, A, R = 3, 7, 4
+    states = torch.randn(N, A, R, 5, generator=g) * torch.tensor([6.0, 6.0, 3.0, 5.0, 1.0])
+    valid = torch.rand(N, A, R, generator=g) > 0.2
+    size = torch.rand(N, A, 2, generator=g) * 3 + 1
+    hit, ttc = agent_contacts(states, valid, size, horizon=3.0, step=0.1)
+    assert torch.equal(hit, agent_collisions(states, valid, size))
+    assert torch.equal(ttc, agent_ttc(states, valid, size, horizon=3.0, step=0.1))
+    assert hit.any() and torch.isfinite(ttc).any() and (ttc > 0).any()

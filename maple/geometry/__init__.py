@@ -37,6 +37,7 @@ from maple.geometry.ttc import (
     TTC_INFRACTION,
     boxes_ttc,
     min_ttc,
+    pairwise_overlap_and_ttc,
     projected_overlap,
     time_to_collision,
 )
@@ -44,7 +45,8 @@ from maple.geometry.ttc import (
 __all__ = [
     "TTC_INFRACTION", "PolylineProjection", "box_corners", "box_separation", "boxes_overlap",
     "boxes_ttc", "from_frame", "heading_error", "light_state_at", "light_state_table",
-    "min_ttc", "pad_polygons", "pair_mask", "pairwise_overlap", "point_in_polygon",
+    "min_ttc", "pad_polygons", "pair_mask", "pairwise_overlap", "pairwise_overlap_and_ttc",
+    "point_in_polygon",
     "points_in_any_polygon", "polyline_lengths", "progress_increments", "project_to_polyline",
     "projected_overlap", "rotate", "route_progress", "time_to_collision", "to_frame",
     "wrap_angle",

@@ -65,9 +65,16 @@ def boxes_ttc(
      center_b, yaw_b, speed_b, length_b, width_b) = as_float(
         center_a, yaw_a, speed_a, length_a, width_a,
         center_b, yaw_b, speed_b, length_b, width_b)
+    return _first_overlap(_axis_motion(center_a, yaw_a, speed_a, length_a, width_a,
+                                       center_b, yaw_b, speed_b, length_b, width_b, tol),
+                          horizon, dt)
+
+
+def _first_overlap(axes: list[tuple[Tensor, Tensor, Tensor]], horizon: float,
+                   dt: float | None) -> Tensor:
+    """The TTC of pairs from their per-axis ``(p0, pv, radius - tol)`` (:func:`boxes_ttc`)."""
     lo = hi = None  # the pair overlaps exactly for t in (lo, hi)
-    for p0, pv, r in _axis_motion(center_a, yaw_a, speed_a, length_a, width_a,
-                                  center_b, yaw_b, speed_b, length_b, width_b, tol):
+    for p0, pv, r in axes:
         # |p0 + t pv| < r on the open interval centred at -p0 / pv of half-width r / |pv|
         # (empty when r <= 0); a pair at rest on this axis overlaps always or never.
         moving = pv != 0
@@ -92,6 +99,36 @@ def boxes_ttc(
     k = torch.where((k > 0) & ((k - 1) * dt > lo), k - 1, k)
     t = k * dt
     return torch.where((k <= k_max) & (t < hi), t, never)
+
+
+def pairwise_overlap_and_ttc(
+    center: Tensor, yaw: Tensor, speed: Tensor, length: Tensor, width: Tensor,
+    valid: Tensor | None = None, *, horizon: float = HORIZON, dt: float | None = DT,
+    tol: float | None = None,
+) -> tuple[Tensor, Tensor]:
+    """:func:`~maple.geometry.boxes.pairwise_overlap` and :func:`time_to_collision` of the
+    same N boxes in one pass (their separating-axis terms computed once): bool (..., N, N)
+    and seconds (..., N, N), the very values of the two calls. Arguments as in
+    :func:`time_to_collision`."""
+    center, yaw, speed, length, width = as_float(center, yaw, speed, length, width)
+    yaw, speed, length, width, _ = torch.broadcast_tensors(yaw, speed, length, width,
+                                                           center[..., 0])
+    i, j = (..., slice(None), None), (..., None, slice(None))
+    sat = sat_terms(yaw[i], length[i], width[i], yaw[j], length[j], width[j])
+    d = center[..., None, :, :] - center[..., :, None, :]  # b - a
+    p0 = sat.project(d[..., 0], d[..., 1])
+    gap = p0[0].abs() - sat.radius[0]  # boxes_overlap's separation
+    for p, r in zip(p0[1:], sat.radius[1:], strict=True):
+        gap = torch.maximum(gap, p.abs() - r)
+    mask = pair_mask(valid, gap)
+    overlap = (gap < -default_tol(tol, gap.dtype)) & mask
+    dvx = speed[j] * sat.cb - speed[i] * sat.ca
+    dvy = speed[j] * sat.sb - speed[i] * sat.sa
+    t_ = default_tol(tol, d.dtype)
+    axes = [(a, v, r - t_) for a, v, r in zip(p0, sat.project(dvx, dvy), sat.radius,
+                                               strict=True)]
+    ttc = _first_overlap(axes, horizon, dt)
+    return overlap, torch.where(mask, ttc, torch.full_like(ttc, math.inf))
 
 
 def projected_overlap(
