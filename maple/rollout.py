@@ -364,12 +364,15 @@ def decode_frame(model, fs: FrameSetup, z: Tensor, states: Tensor, commands: Ten
     po = pool(z[:, :Nc], fs.rows, tgt, future_valid, _LATENT[fs.policy], fs.generator,
               cfg.pos_scale, z_given=latents, sample=fs.sample_posterior, base=base[:, :Nc],
               need_logp=fs.policy == "sample", gru=fs.gru, ego_mode=mode)
-    ego_all = from_local(po.ego, pose[:, 0, None], (cs[0][:, :1], cs[1][:, :1]))  # (N, E, W, 2)
-    if ego_all.shape[1] == 1:  # only the followed mode was decoded
+    # every decoded trajectory (the ego's modes, then the reactive plans) to the ego frame
+    slot = fs.rows.slot_of_row
+    world = from_local(po.rows_traj, pose[:, slot], (cs[0][:, slot], cs[1][:, slot]))
+    E = fs.rows.ego_rows
+    ego_all, r_plan = world[:, :E], world[:, E:]  # (N, E, W, 2), (N, Nc - 1, W, 2)
+    if E == 1:  # only the followed mode was decoded
         ego_plan = ego_all
     else:
         ego_plan = ego_all.gather(1, mode[:, None, None, None].expand(-1, 1, *ego_all.shape[2:]))
-    r_plan = from_local(po.traj, pose[:, 1:Nc], (cs[0][:, 1:Nc], cs[1][:, 1:Nc]))
     plans = torch.cat([ego_plan, r_plan], 1)  # (N, Nc, W, 2)
     if fs.policy == "sample":
         logp = po.logp_z[:, 0] + (po.logp_z[:, 1:] * fs.mask[:, 1:Nc]).sum(-1)

@@ -205,7 +205,8 @@ class PoolOutput:
     reactive plans, in each agent's frame; ``mu_p``, ``logsig_p`` prior and ``mu_q``,
     ``logsig_q`` posterior (N, Nc, L) (posterior None without a target); ``z`` (N, Nc, L) the
     latents decoded; ``logp_z`` (N, Nc) their log-density under the prior (the RL action
-    log-probability; zeros unless asked for)."""
+    log-probability; zeros unless asked for); ``rows_traj`` (N, E + Nc - 1, W, 2) the decoder
+    rows' trajectories (``ego`` then ``traj``) in one tensor."""
 
     ego: Tensor
     traj: Tensor
@@ -215,6 +216,7 @@ class PoolOutput:
     logsig_q: Tensor | None
     z: Tensor
     logp_z: Tensor
+    rows_traj: Tensor
 
 
 def gaussian_logp(z: Tensor, mu: Tensor, logsig: Tensor) -> Tensor:
@@ -376,14 +378,12 @@ class PlannerPool(nn.Module):
         logp = (gaussian_logp(z.detach(), mu_p, ls_p).view(N, Nc) if need_logp
                 else mu_p.new_zeros(N, Nc))
         traj = self.decode(hf, z, rows, gru, ego_mode)  # (N, Rd, W, 2)
-        E = rows.ego_rows
-        ego, react = traj[:, :E], traj[:, E:]
         if base is not None:
-            ego = ego + base[:, :1]
-            react = react + base[:, 1:]
+            traj = traj + base[:, rows.slot_of_row]
+        E = rows.ego_rows
         view = lambda t: None if t is None else t.view(N, Nc, L)  # noqa: E731
-        return PoolOutput(ego, react, view(mu_p), view(ls_p), view(mu_q), view(ls_q),
-                          view(z), logp)
+        return PoolOutput(traj[:, :E], traj[:, E:], view(mu_p), view(ls_p), view(mu_q),
+                          view(ls_q), view(z), logp, traj)
 
     # ---- checkpoints of the earlier layout -------------------------------------------------
     @staticmethod
