@@ -1,10 +1,11 @@
 """Tactical decisions of the expert: MOBIL-like lane changes and passing obstacles.
 
 Both functions work on the sparse neighbour pairs that :func:`maple.scene.expert.expert_step`
-builds each step (``ii`` observer, ``jj`` observed, all ``(P,)``): ``dsij`` arc-length offset of
-j along i's route, ``hl`` j's half extent along the route, ``lo_j`` / ``hi_j`` the lateral span
-j occupies now or soon, ``ok`` whether the projection is valid, ``vlon`` j's speed along i's
-route. Agent arrays are ``(n,)`` over the active agents.
+builds each step (``ii`` observer, ``jj`` observed, all ``(P,)``; ``q`` the pair's flat index
+into the step's ``(n, width)`` pairwise tables, see :class:`~maple.scene.expert_state.Groups`):
+``dsij`` arc-length offset of j along i's route, ``hl`` j's half extent along the route,
+``lo_j`` / ``hi_j`` the lateral span j occupies now or soon, ``ok`` whether the projection is
+valid, ``vlon`` j's speed along i's route. Agent arrays are ``(n,)`` over the active agents.
 """
 
 from __future__ import annotations
@@ -29,16 +30,18 @@ def _idm(v, v0, gap, dv, T, s0, a, b):
     return free + inter
 
 
-def _nearest(n, ii, jj, val, mask):
-    """Per observer: the smallest ``val`` over pairs in ``mask`` and its observed agent."""
-    D = np.full((n, n), np.inf)
-    D[ii[mask], jj[mask]] = val[mask]
-    j = np.argmin(D, axis=1)
-    return D[np.arange(n), j], j
+def _nearest(grp, q, val, mask):
+    """Per observer ``(n,)``: the smallest ``val`` over pairs in ``mask``, its observed agent
+    and that agent's column (the first column of the observer's group when there is none)."""
+    n = len(grp.start)
+    D = np.full((n, grp.width), np.inf)
+    D.ravel()[q[mask]] = val[mask]
+    c = np.argmin(D, axis=1)
+    return D[np.arange(n), c], c + grp.start, c
 
 
-def lane_change_decisions(world, S, P, lane, cand, ii, jj, dsij, hl, lo_j, hi_j, ok, vlon,
-                          a_cur, v0, n):
+def lane_change_decisions(world, S, P, lane, cand, ii, jj, q, dsij, hl, lo_j, hi_j, ok, vlon,
+                          a_cur, v0, grp):
     """MOBIL: returns ``go`` (n,) bool, ``side`` (n,) 0 left / 1 right, ``offset`` (n,) m.
 
     Incentive ``a_new - a_cur + p (a_follower_new - a_follower_now)`` must exceed the agent's
@@ -48,6 +51,7 @@ def lane_change_decisions(world, S, P, lane, cand, ii, jj, dsij, hl, lo_j, hi_j,
     emergency vehicle
     close behind.
     """
+    n = len(grp.start)
     best = np.full(n, -np.inf)
     side = np.zeros(n, np.int64)
     offs = np.zeros(n)
@@ -70,12 +74,11 @@ def lane_change_decisions(world, S, P, lane, cand, ii, jj, dsij, hl, lo_j, hi_j,
         o = np.where(valid, o, 0.0)
         half = W[ii] / 2 + 0.3
         ov = ok & valid[ii] & (hi_j > o[ii] - half) & (lo_j < o[ii] + half)
-        ga, ja = _nearest(n, ii, jj, dsij - hl - L[ii] / 2, ov & (dsij > 0))
-        gb, jb = _nearest(n, ii, jj, -dsij - hl - L[ii] / 2, ov & (dsij <= 0))
-        VL = np.zeros((n, n))
-        VL[ii, jj] = vlon
-        ar = np.arange(n)
-        v_a = VL[ar, ja]
+        ga, _, ca = _nearest(grp, q, dsij - hl - L[ii] / 2, ov & (dsij > 0))
+        gb, jb, _ = _nearest(grp, q, -dsij - hl - L[ii] / 2, ov & (dsij <= 0))
+        VL = np.zeros((n, grp.width))
+        VL.ravel()[q] = vlon
+        v_a = VL[np.arange(n), ca]
         a_new = _idm(S.v, v0, ga, S.v - v_a, P.time_headway, P.min_gap, P.max_accel,
                      P.comfort_decel)
         has_f = np.isfinite(gb)

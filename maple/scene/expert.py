@@ -33,15 +33,26 @@ Scripted actors are driven through the state's ``v_cap`` / ``a_force`` controls 
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass
-
 import numpy as np
 
-from maple.scene.behavior import PARAM_NAMES, draw_params
 from maple.scene.decisions import lane_change_decisions, overtake_decisions, time_to_cover
-from maple.scene.types import DT, AgentType, LightState
+from maple.scene.expert_state import (
+    FLOAT_FIELDS,
+    ExpertParams,
+    ExpertState,
+    init_state,
+    make_params,
+    select_params,
+    select_state,
+)
+from maple.scene.types import DT, LightState
 from maple.scene.world import A_LAT_REF, ExpertWorld
+
+__all__ = [
+    "DECIDE_EVERY", "FLOAT_FIELDS", "ExpertParams", "ExpertState", "agent_poses",
+    "desired_speed", "expert_step", "init_state", "localize", "make_params", "plan_trajectory",
+    "poses_of", "route_frame",
+]
 
 DECIDE_EVERY = 5  # steps between lane-change / overtaking decisions (0.5 s)
 STOP_GAP = 1.0  # m, IDM gap kept before stop lines and yield points
@@ -51,163 +62,6 @@ WEAVE_K = 2 * np.pi / WEAVE_WAVELENGTH
 WALKER_LOOK = 30.0  # m, how far pedestrians look for agents ahead
 
 
-@dataclass
-class ExpertParams:
-    """Constant per-agent parameters, every field ``(A,)`` (see :mod:`maple.scene.behavior`).
-
-    ``speed_factor`` multiplies the speed limit for vehicles and is the desired speed (m/s)
-    itself for pedestrians (``is_walker``); ``passable`` marks obstacles others may pass with an
-    offset (parked or crashed vehicles, cyclists); ``goal`` is a sink index of the world (-1:
-    keep the
-    route's own sink); ``wobble_phase`` (rad) de-synchronises the distracted speed sway.
-    """
-
-    length: np.ndarray
-    width: np.ndarray
-    is_walker: np.ndarray
-    speed_factor: np.ndarray
-    time_headway: np.ndarray
-    min_gap: np.ndarray
-    max_accel: np.ndarray
-    comfort_decel: np.ndarray
-    max_decel: np.ndarray
-    politeness: np.ndarray
-    lc_threshold: np.ndarray
-    reaction_time: np.ndarray
-    max_jerk: np.ndarray
-    lc_duration: np.ndarray
-    critical_gap: np.ndarray
-    lateral_accel: np.ndarray
-    weave: np.ndarray
-    speed_wobble: np.ndarray
-    wobble_phase: np.ndarray
-    goal: np.ndarray
-    can_change_lanes: np.ndarray
-    can_overtake: np.ndarray
-    is_emergency: np.ndarray
-    passable: np.ndarray
-    ignore_lights: np.ndarray
-    ignore_signs: np.ndarray
-    ignore_yield: np.ndarray
-
-
-@dataclass
-class ExpertState:
-    """Per-agent dynamic state, every field ``(A,)``; ``t`` the time in seconds.
-
-    ``route`` / ``s`` / ``d``: route index, arc length of the box centre, lateral offset;
-    ``lat_from`` / ``lat_to`` / ``lat_t`` / ``lat_T``: the current lateral manoeuvre
-    (``d`` goes from ``lat_from`` to ``lat_to`` over ``lat_T`` s); ``lc_side`` +1 / -1 during
-    a lane change left / right; ``overtake``: passing an obstacle with an offset; ``active``:
-    on the map now; ``done``: left the map. ``sign_cleared`` is the arc length of the last
-    stop sign served; ``yield_front`` the front position the agent plans to stop at (inf: none);
-    ``v_cap`` (inf: none) and ``a_force`` (NaN: none) are script controls; ``d_rate`` is the
-    lateral speed (m/s) of the last step, which sets the heading relative to the route;
-    ``odo`` the distance driven (m), the phase of the distracted weave.
-    """
-
-    route: np.ndarray
-    s: np.ndarray
-    d: np.ndarray
-    v: np.ndarray
-    a: np.ndarray
-    lat_from: np.ndarray
-    lat_to: np.ndarray
-    lat_t: np.ndarray
-    lat_T: np.ndarray
-    lc_side: np.ndarray
-    overtake: np.ndarray
-    active: np.ndarray
-    done: np.ndarray
-    sign_cleared: np.ndarray
-    stop_timer: np.ndarray
-    light_stop: np.ndarray
-    cooldown: np.ndarray
-    yield_front: np.ndarray
-    v_cap: np.ndarray
-    a_force: np.ndarray
-    d_rate: np.ndarray
-    odo: np.ndarray
-    t: float = 0.0
-
-    def __post_init__(self) -> None:
-        # the float fields are rows of one (F, A) buffer, so that copying or selecting agents
-        # is one array operation
-        buf = np.stack([np.asarray(getattr(self, k), float) for k in _FLOAT_FIELDS])
-        self._set_buf(buf)
-
-    def _set_buf(self, buf: np.ndarray) -> None:
-        self._buf = buf
-        for i, k in enumerate(_FLOAT_FIELDS):
-            setattr(self, k, buf[i])
-
-    def _packed(self) -> np.ndarray:
-        """The float buffer, re-packed if a float field was rebound to another array."""
-        buf = self._buf
-        if not all(getattr(self, k).base is buf for k in _FLOAT_FIELDS):
-            buf = np.stack([np.asarray(getattr(self, k), float) for k in _FLOAT_FIELDS])
-            self._set_buf(buf)
-        return buf
-
-    @classmethod
-    def _from(cls, buf: np.ndarray, others: dict, t: float) -> ExpertState:
-        st = cls.__new__(cls)
-        st._set_buf(buf)
-        for k, val in others.items():
-            setattr(st, k, val)
-        st.t = t
-        return st
-
-    def copy(self) -> ExpertState:
-        return ExpertState._from(self._packed().copy(),
-                                 {k: getattr(self, k).copy() for k in _OTHER_FIELDS}, self.t)
-
-
-_PARAM_FIELDS = tuple(f.name for f in dataclasses.fields(ExpertParams))
-_STATE_FIELDS = tuple(f.name for f in dataclasses.fields(ExpertState) if f.name != "t")
-_FLOAT_FIELDS = ("s", "d", "v", "a", "lat_from", "lat_to", "lat_t", "lat_T", "sign_cleared",
-                 "stop_timer", "cooldown", "yield_front", "v_cap", "a_force", "d_rate", "odo")
-_OTHER_FIELDS = tuple(k for k in _STATE_FIELDS if k not in _FLOAT_FIELDS)
-
-
-def make_params(rng: np.random.Generator, types, behavior, length, width, **overrides
-                ) -> ExpertParams:
-    """Parameters for agents of ``types`` / ``behavior`` / sizes (all ``(A,)``), drawn from
-    :data:`~maple.scene.behavior.BEHAVIOR_TABLE`; ``overrides`` set whole fields (arrays or
-    scalars), e.g. ``ignore_lights=mask``."""
-    types = np.asarray(types, np.int64)
-    A = len(types)
-    drawn = draw_params(rng, np.asarray(behavior), types)
-    walker = types == int(AgentType.PEDESTRIAN)
-    vehicle = (types == int(AgentType.CAR)) | (types == int(AgentType.TRUCK))
-    f = dict(
-        length=np.asarray(length, float), width=np.asarray(width, float), is_walker=walker,
-        wobble_phase=rng.uniform(0, 2 * np.pi, A), goal=np.full(A, -1, np.int64),
-        can_change_lanes=vehicle.copy(), can_overtake=vehicle.copy(),
-        is_emergency=np.zeros(A, bool), passable=types == int(AgentType.CYCLIST),
-        ignore_lights=np.zeros(A, bool),
-        ignore_signs=np.zeros(A, bool), ignore_yield=np.zeros(A, bool),
-        **{k: drawn[k] for k in PARAM_NAMES}, max_decel=drawn["max_decel"])
-    for k, val in overrides.items():
-        f[k] = np.broadcast_to(np.asarray(val, dtype=np.asarray(f[k]).dtype), (A,)).copy()
-    return ExpertParams(**f)
-
-
-def init_state(routes, s, v, d=None, active=None) -> ExpertState:
-    """A state for agents on ``routes`` at arc lengths ``s`` with speeds ``v`` (all ``(A,)``)."""
-    routes = np.asarray(routes, np.int64)
-    A = len(routes)
-    z = np.zeros(A)
-    d = z.copy() if d is None else np.asarray(d, float).copy()
-    return ExpertState(
-        route=routes.copy(), s=np.asarray(s, float).copy(), d=d, v=np.asarray(v, float).copy(),
-        a=z.copy(), lat_from=d.copy(), lat_to=d.copy(), lat_t=np.ones(A), lat_T=np.ones(A),
-        lc_side=np.zeros(A, np.int8), overtake=np.zeros(A, bool),
-        active=np.ones(A, bool) if active is None else np.asarray(active, bool).copy(),
-        done=np.zeros(A, bool), sign_cleared=np.full(A, -np.inf), stop_timer=z.copy(),
-        light_stop=np.zeros(A, bool), cooldown=z.copy(), yield_front=np.full(A, np.inf),
-        v_cap=np.full(A, np.inf), a_force=np.full(A, np.nan), d_rate=z.copy(),
-        odo=z.copy())
 
 
 # ------------------------------------------------------------------------------------------
@@ -222,9 +76,10 @@ def route_frame(world: ExpertWorld, r: np.ndarray, s: np.ndarray
     k = np.minimum(np.maximum(u.astype(np.int64), 0), world.k_max[r])
     f = (u - k)[:, None]
     flat = r * world.stride + k
-    p0 = world.pts_flat[flat]
-    p1 = world.pts_flat[flat + 1]
-    return p0 + f * (p1 - p0), world.tan_flat[flat], k
+    # np.take: row gathers of (M, 2) tables are much faster than fancy indexing
+    p0 = np.take(world.pts_flat, flat, axis=0)
+    return (p0 + f * np.take(world.seg_flat, flat, axis=0), np.take(world.tan_flat, flat, axis=0),
+            k)
 
 
 def _smooth(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -290,16 +145,19 @@ def expert_step(world: ExpertWorld, state: ExpertState, params: ExpertParams, st
 
     ``step`` indexes ``world.light_states`` (clipped to its length); ``decide`` enables the
     lane-change / overtaking decisions (each agent decides every ``DECIDE_EVERY`` steps).
-    The input state is not modified.
+    The input state is not modified. Agents of different ``params.group`` (several scenes
+    stepped at once, on a :func:`~maple.scene.stack.stack_worlds` world) never interact: each
+    agent's result is the same as when its scene is stepped alone.
     """
     new = state.copy()
     act = np.flatnonzero(state.active & ~state.done)
     if len(act) == 0:
         new.t = state.t + DT
         return new
-    P = _select(params, act)
-    S = _select_state(state, act)
+    P, grp = select_params(params, act)
+    S = select_state(state, act)
     n = len(act)
+    ar = np.arange(n)
     r, s, v = S.route, S.s, S.v
     c, tng, k = route_frame(world, r, s)
     d_eff, lat_rate = _lateral(S, P)
@@ -312,8 +170,11 @@ def expert_step(world: ExpertWorld, state: ExpertState, params: ExpertParams, st
     front = s + L / 2
 
     # --- 1. perception: project neighbours onto each agent's route --------------------------
-    diff = xy[None, :, :] - xy[:, None, :]
-    dist2 = (diff ** 2).sum(-1)
+    # pairwise tables are (n, width): column c of row i is agent start[i] + c of i's group
+    x, y = xy[:, 0], xy[:, 1]
+    dx = grp.take(x) - x[:, None]
+    dy = grp.take(y) - y[:, None]
+    dist2 = dx * dx + dy * dy
     look = np.minimum(np.maximum(25.0 + 4.0 * v, 60.0), 100.0)  # fast followers count
     lane_k = world.lane_at[r, k]
     two_way = (P.can_overtake & (lane_k >= 0) & np.isfinite(world.opp_offset[lane_k])
@@ -323,30 +184,32 @@ def expert_step(world: ExpertWorld, state: ExpertState, params: ExpertParams, st
     # agents held in place (parked, waiting for a script) perceive nothing: they cannot move
     held = (S.v_cap <= 0) & (v < 1e-3)
     look = np.where(held, 0.0, look)
-    cand = dist2 < (look ** 2)[:, None]
-    np.fill_diagonal(cand, False)
-    ii, jj = np.nonzero(cand)
+    cand = grp.mask(dist2 < (look ** 2)[:, None])
+    cand[ar, grp.diag] = False
+    q = np.flatnonzero(cand)  # the pairs, as flat indices into the (n, width) tables
+    ii = q // grp.width  # observer
+    jl = q - ii * grp.width  # observed's column
+    jj = jl + grp.start[ii]  # observed
     # one gather per side: observed j [x, y, hdg x, hdg y, L, W, v, lat_to - d, walker] and
-    # observer i [s, tng x, tng y, W, walker]
+    # observer i [s, tng x, tng y, W, walker, x, y]
     walker_f = P.is_walker.astype(float)
-    Fj = np.stack([xy[:, 0], xy[:, 1], hdg[:, 0], hdg[:, 1], L, W, v, S.lat_to - S.d,
-                   walker_f], axis=1)[jj]
-    Fi = np.stack([s, tng[:, 0], tng[:, 1], W, walker_f], axis=1)[ii]
+    Fj = np.take(np.stack([x, y, hdg[:, 0], hdg[:, 1], L, W, v, S.lat_to - S.d, walker_f],
+                          axis=1), jj, axis=0)
+    Fi = np.take(np.stack([s, tng[:, 0], tng[:, 1], W, walker_f, x, y], axis=1), ii, axis=0)
     ri, si = r[ii], Fi[:, 0]
-    pj = Fj[:, 0:2]
-    dxy = pj - xy[ii]
-    s_est = si + (dxy[:, 0] * Fi[:, 1] + dxy[:, 1] * Fi[:, 2])
+    pjx, pjy = Fj[:, 0], Fj[:, 1]
+    s_est = si + ((pjx - Fi[:, 5]) * Fi[:, 1] + (pjy - Fi[:, 6]) * Fi[:, 2])
     cc, tt, _ = route_frame(world, ri, s_est)
-    corr = ((pj - cc) * tt).sum(1)
+    corr = (pjx - cc[:, 0]) * tt[:, 0] + (pjy - cc[:, 1]) * tt[:, 1]
     s_est = s_est + corr
     bend = np.flatnonzero(np.abs(corr) > 1e-6)  # refine where the route bends
     if len(bend):
         cb, tb, _ = route_frame(world, ri[bend], s_est[bend])
-        s_est[bend] += ((pj[bend] - cb) * tb).sum(1)
+        s_est[bend] += (pjx[bend] - cb[:, 0]) * tb[:, 0] + (pjy[bend] - cb[:, 1]) * tb[:, 1]
     cc, tt, _ = route_frame(world, ri, s_est)
-    e = pj - cc
-    res = (e * tt).sum(1)
-    lat = tt[:, 0] * e[:, 1] - tt[:, 1] * e[:, 0]
+    ex, ey = pjx - cc[:, 0], pjy - cc[:, 1]
+    res = ex * tt[:, 0] + ey * tt[:, 1]
+    lat = tt[:, 0] * ey - tt[:, 1] * ex
     ok = (np.abs(res) < 1.0) & (s_est > -5.0) & (s_est < world.length[ri] + 5.0)
     dsij = s_est + res - si
     hj_x, hj_y, L_j, W_j, v_j = Fj[:, 2], Fj[:, 3], Fj[:, 4], Fj[:, 5], Fj[:, 6]
@@ -374,14 +237,14 @@ def expert_step(world: ExpertWorld, state: ExpertState, params: ExpertParams, st
     d_pred = np.where(moving, S.lat_from + (S.lat_to - S.lat_from) * q_pred, S.d)
     in_lane = overlaps(d_pred[ii]) | overlaps(S.lat_to[ii])
     lead_gap = np.where(in_lane & (dsij > 0), dsij - hl - L[ii] / 2, np.inf)
-    G = np.full((n, n), np.inf)
-    G[ii, jj] = lead_gap
-    VL = np.zeros((n, n))
-    VL[ii, jj] = vlon
-    lead = np.argmin(G, axis=1)
-    ar = np.arange(n)
-    gap_l = G[ar, lead]
-    v_l = VL[ar, lead]
+    G = np.full((n, grp.width), np.inf)
+    G.ravel()[q] = lead_gap
+    VL = np.zeros((n, grp.width))
+    VL.ravel()[q] = vlon
+    lead_c = np.argmin(G, axis=1)
+    gap_l = G[ar, lead_c]
+    v_l = VL[ar, lead_c]
+    lead = lead_c + grp.start
 
     # --- 2/3. traffic control ---------------------------------------------------------------
     stop_s = world.stop_s[r]
@@ -417,19 +280,21 @@ def expert_step(world: ExpertWorld, state: ExpertState, params: ExpertParams, st
         ci_ = np.zeros(0, np.int64)
         yield_front = S.yield_front.copy() if world.has_conflicts else np.full(n, np.inf)
     else:
-        CS = world.conf_s[r[:, None], r[None, :]]
+        r_c = grp.take(r)
+        CS = world.conf_s[r[:, None], r_c]
         reach = 40.0 + 5.0 * v
         rear = s - L / 2
-        CT = CS.T
+        CT = world.conf_s[r_c, r[:, None]]  # (i, c): the conflict point on the column's route
         with np.errstate(invalid="ignore"):
-            near = ((CS - front[:, None] < reach[:, None])
-                    & (CT - front[None, :] < reach[None, :])
-                    & (CS - rear[:, None] > -10.0) & (CT - rear[None, :] > -10.0))
-        ci_, cj_ = np.nonzero(near)
+            near = grp.mask((CS - front[:, None] < reach[:, None])
+                            & (CT - grp.take(front) < grp.take(reach))
+                            & (CS - rear[:, None] > -10.0) & (CT - grp.take(rear) > -10.0))
+        ci_, cjl = np.nonzero(near)
+        cj_ = cjl + grp.start[ci_]
         yield_front = np.full(n, np.inf)
     if len(ci_):
         a_, b_ = ci_, cj_
-        c_i = CS[a_, b_]
+        c_i = CS[a_, cjl]
         c_j = world.conf_s[r[b_], r[a_]]
         sn = np.maximum(world.conf_sin[r[a_], r[b_]], 0.25)
         cs = np.sqrt(np.maximum(1 - sn * sn, 0.0))
@@ -463,11 +328,10 @@ def expert_step(world: ExpertWorld, state: ExpertState, params: ExpertParams, st
         prio_j = world.conf_yield[r[a_], r[b_]] | (tie & first)
         Y = (conflict & can_stop_i & ~in_i & ~P.ignore_yield[a_]
              & (committed_j | prio_j) & ~(j_stops & ~in_j))
-        Yd = np.zeros((n, n), bool)
-        Yd[a_, b_] = Y
-        mutual = Yd & Yd.T
-        Yd &= ~(mutual & (ar[:, None] < ar[None, :]))
-        Y = Yd[a_, b_]
+        # both giving way to each other: the lower index goes
+        Yd = np.zeros((n, grp.width), bool)
+        Yd[a_, cjl] = Y
+        Y = Y & ~(Y & Yd[b_, grp.diag[a_]] & (a_ < b_))
         target = np.where(Y, c_i - z_i, np.inf)
         np.minimum.at(yield_front, a_, target)
 
@@ -495,7 +359,8 @@ def expert_step(world: ExpertWorld, state: ExpertState, params: ExpertParams, st
         lane = world.lane_at[r, k]
         lc_go, side_go, off_go = lane_change_decisions(world, S, P, lane, idle & P.can_change_lanes
                                         & ~world.lane_is_junction[np.maximum(lane, 0)],
-                                        ii, jj, dsij, hl, lo_j, hi_j, ok, vlon, a_cur, v0, n)
+                                        ii, jj, q, dsij, hl, lo_j, hi_j, ok, vlon, a_cur,
+                                        v0, grp)
         if lc_go.any():  # two agents changing into the same gap at once: the lower index goes
             both = lc_go[ii] & lc_go[jj] & ok & (jj < ii)
             tgt_j = lat + off_go[jj] * cosd
@@ -506,8 +371,7 @@ def expert_step(world: ExpertWorld, state: ExpertState, params: ExpertParams, st
         if lc_go.any():
             w_ = np.flatnonzero(lc_go)
             sd = side_go[w_]
-            goal = P.goal[w_] + 1
-            nb = world.lc_route[r[w_], lane[w_], sd, goal]
+            nb = world.lc_target(r[w_], lane[w_], sd, P.goal[w_])
             good = nb >= 0
             w_, sd, nb = w_[good], sd[good], nb[good]
             nbl = world.nb_lane[lane[w_], sd]
@@ -588,26 +452,6 @@ def expert_step(world: ExpertWorld, state: ExpertState, params: ExpertParams, st
     new.active[idx] = ~new.done[idx]
     new.t = state.t + DT
     return new
-
-
-_SELECTED: list = [None, b"", None]  # (params, active set, selection): the last selection
-
-
-def _select(p: ExpertParams, idx: np.ndarray) -> ExpertParams:
-    """``p`` restricted to agents ``idx``; the last result is reused while the params object
-    and the active set stay the same (params are constant: never modified in place)."""
-    key = idx.tobytes()
-    if _SELECTED[0] is p and _SELECTED[1] == key:
-        return _SELECTED[2]
-    out = ExpertParams(**{k: getattr(p, k)[idx] for k in _PARAM_FIELDS})
-    _SELECTED[:] = [p, key, out]
-    return out
-
-
-def _select_state(s: ExpertState, idx: np.ndarray) -> ExpertState:
-    return ExpertState._from(s._packed()[:, idx], {k: getattr(s, k)[idx] for k in _OTHER_FIELDS},
-                             s.t)
-
 
 
 def plan_trajectory(world: ExpertWorld, state: ExpertState, params: ExpertParams, agent: int,

@@ -9,6 +9,8 @@ Public API::
     generate_scene_report(scenario_type, seed, **same) -> (Scene, report dict)
     scene_plan(types, n, seed) -> list[(scenario_type, seed)]   # scene i of a batch
     generate_scenes(types, n, seed, *, duration_s=15.0, workers=1) -> Iterator[Scene]
+    generate_batch(plan, *, duration_s=15.0, randomize_pose=True, reject_unsafe=True)
+        -> list[(Scene, report dict)]                # the scenes of a plan, stepped together
     scene_seed(scenario_type, seed) -> int           # the stable per-scene RNG seed
 
 A scene is seeded by a stable hash (BLAKE2b) of ``(scenario_type, seed)`` into a
@@ -24,6 +26,12 @@ measured by the slow test and ``benchmarks/bench_generate.py``). As a last line 
 ``reject_unsafe`` re-draws a scene whose log still has a collision or a red-light run, with up
 to ``MAX_ATTEMPTS - 1`` deterministic sub-seeds of ``(scenario_type, seed)``; the scene keeps
 its id and seed. ``reject_unsafe=False`` returns the first draw (the raw expert).
+
+Speed: the expert's cost is the number of numpy calls per 0.1 s step, so :func:`generate_batch`
+(used by :func:`generate_scenes` for each chunk of ``CHUNK`` scenes) steps all the scenes of a
+chunk through one expert call per step (:func:`maple.scene.batch.simulate_batch`), and the
+re-draws of its unsafe scenes together after them. A scene is the same byte for byte whether
+it is generated alone or in a batch (``tests/scene/test_reference.py``).
 """
 
 from __future__ import annotations
@@ -37,6 +45,7 @@ import numpy as np
 
 from maple.errors import MapleInputError
 from maple.scene import roads
+from maple.scene.batch import simulate_batch
 from maple.scene.checks import count_violations
 from maple.scene.scenarios import SCENARIOS, ScenarioContext, ScenarioSpec
 from maple.scene.types import (
@@ -58,7 +67,7 @@ SCENARIO_TYPES: dict[str, ScenarioSpec] = {s.name: s for s in SCENARIOS}
 DEFAULT_DURATION_S = 15.0
 MIN_DURATION_S = 8.5  # 4 history frames at 2 Hz + 8 rollout steps at 2 Hz + 3 s supervision
 MAX_ATTEMPTS = 4  # draws of one scene under ``reject_unsafe``
-CHUNK = 8  # scenes per task of the worker pool
+CHUNK = 16  # scenes per task of the worker pool, stepped together through the expert
 
 
 def list_scenario_types() -> list[str]:
@@ -105,14 +114,61 @@ def _check_type(scenario_type: str, field: str) -> ScenarioSpec:
     return spec
 
 
-def _draw(spec: ScenarioSpec, seed: int, attempt: int, duration_s: float,
-          randomize_pose: bool) -> Scene:
-    rng = np.random.Generator(np.random.PCG64(scene_seed(spec.name, seed, attempt)))
+def _check_duration(duration_s: float) -> None:
+    if not (duration_s >= MIN_DURATION_S and np.isfinite(duration_s)):
+        raise MapleInputError(f"duration must be at least {MIN_DURATION_S} s, got {duration_s}",
+                              field="duration_s")
+
+
+def _draws(items: list[tuple[ScenarioSpec, int, int]], duration_s: float,
+           randomize_pose: bool) -> list[Scene]:
+    """The scenes of ``(spec, seed, attempt)`` items, simulated together."""
     S = int(round(duration_s / DT)) + 1
-    ctx = ScenarioContext(rng, S, _world_for)
-    spec.setup(ctx)
-    states, valid, params, log = ctx.simulate()
-    return _assemble(spec, seed, ctx, states, valid, log, randomize_pose)
+    ctxs = []
+    for spec, seed, attempt in items:
+        rng = np.random.Generator(np.random.PCG64(scene_seed(spec.name, seed, attempt)))
+        ctx = ScenarioContext(rng, S, _world_for)
+        spec.setup(ctx)
+        ctxs.append(ctx)
+    sims = simulate_batch(ctxs)
+    return [_assemble(spec, seed, ctx, states, valid, log, randomize_pose)
+            for (spec, seed, _), ctx, (states, valid, _, log) in zip(items, ctxs, sims,
+                                                                    strict=True)]
+
+
+def _unsafe(counts: dict[str, int]) -> bool:
+    return counts["collisions"] > 0 or counts["red_light_runs"] > 0
+
+
+def generate_batch(plan: list[tuple[str, int]], *, duration_s: float = DEFAULT_DURATION_S,
+                   randomize_pose: bool = True, reject_unsafe: bool = True
+                   ) -> list[tuple[Scene, dict]]:
+    """``(scene, report)`` of :func:`generate_scene_report` for each ``(scenario_type, seed)``
+    of ``plan``, with all of them stepped together through the expert (and the re-draws of
+    the unsafe ones together after them); the scenes are the same as one by one."""
+    specs = [_check_type(t, "scenario_type") for t, _ in plan]
+    _check_duration(duration_s)
+    n = len(plan)
+    scenes: list = [None] * n
+    raw: list = [None] * n
+    final: list = [None] * n
+    attempts = [0] * n
+    todo = list(range(n))
+    for attempt in range(MAX_ATTEMPTS if reject_unsafe else 1):
+        if not todo:
+            break
+        drawn = _draws([(specs[i], plan[i][1], attempt) for i in todo], duration_s,
+                       randomize_pose)
+        left = []
+        for i, sc in zip(todo, drawn, strict=True):
+            counts = count_violations(sc)
+            raw[i] = counts if raw[i] is None else raw[i]
+            scenes[i], final[i], attempts[i] = sc, counts, attempt + 1
+            if _unsafe(counts):
+                left.append(i)
+        todo = left
+    return [(scenes[i], {"attempts": attempts[i], "raw": raw[i], "final": final[i]})
+            for i in range(n)]
 
 
 def generate_scene_report(scenario_type: str, seed: int, *,
@@ -121,18 +177,8 @@ def generate_scene_report(scenario_type: str, seed: int, *,
     """:func:`generate_scene` plus a report ``{"attempts", "raw", "final"}``: the number of
     draws, and the :func:`~maple.scene.checks.count_violations` of the first draw (the raw
     expert) and of the returned scene."""
-    spec = _check_type(scenario_type, "scenario_type")
-    if not (duration_s >= MIN_DURATION_S and np.isfinite(duration_s)):
-        raise MapleInputError(f"duration must be at least {MIN_DURATION_S} s, got {duration_s}",
-                              field="duration_s")
-    raw = None
-    for attempt in range(MAX_ATTEMPTS if reject_unsafe else 1):
-        scene = _draw(spec, seed, attempt, duration_s, randomize_pose)
-        counts = count_violations(scene)
-        raw = counts if raw is None else raw
-        if counts["collisions"] == 0 and counts["red_light_runs"] == 0:
-            break
-    return scene, {"attempts": attempt + 1, "raw": raw, "final": counts}
+    return generate_batch([(scenario_type, seed)], duration_s=duration_s,
+                          randomize_pose=randomize_pose, reject_unsafe=reject_unsafe)[0]
 
 
 def generate_scene(scenario_type: str, seed: int, *, duration_s: float = DEFAULT_DURATION_S,
@@ -146,10 +192,8 @@ def generate_scene(scenario_type: str, seed: int, *, duration_s: float = DEFAULT
     """
     spec = _check_type(scenario_type, "scenario_type")
     if not reject_unsafe:
-        if not (duration_s >= MIN_DURATION_S and np.isfinite(duration_s)):
-            raise MapleInputError(f"duration must be at least {MIN_DURATION_S} s, got "
-                                  f"{duration_s}", field="duration_s")
-        return _draw(spec, seed, 0, duration_s, randomize_pose)
+        _check_duration(duration_s)
+        return _draws([(spec, seed, 0)], duration_s, randomize_pose)[0]
     return generate_scene_report(scenario_type, seed, duration_s=duration_s,
                                  randomize_pose=randomize_pose)[0]
 
@@ -171,11 +215,8 @@ def scene_plan(types: list[str] | None, n: int, seed: int) -> list[tuple[str, in
 
 def _generate_chunk(args: tuple) -> list:
     plan, duration_s, reject_unsafe, with_report = args
-    out = []
-    for t, sd in plan:
-        sc, rep = generate_scene_report(t, sd, duration_s=duration_s, reject_unsafe=reject_unsafe)
-        out.append((sc, rep) if with_report else sc)
-    return out
+    out = generate_batch(plan, duration_s=duration_s, reject_unsafe=reject_unsafe)
+    return out if with_report else [sc for sc, _ in out]
 
 
 def generate_scenes(types: list[str] | None, n: int, seed: int, *,
@@ -184,13 +225,12 @@ def generate_scenes(types: list[str] | None, n: int, seed: int, *,
     """``n`` scenes of :func:`scene_plan` in order (``(scene, report)`` pairs with
     ``with_report``, see :func:`generate_scene_report`).
 
-    ``workers`` > 1 generates chunks of ``CHUNK`` scenes in a pool of spawned processes; the
-    scenes are the same whatever the number of workers.
+    Each chunk of ``CHUNK`` scenes is generated together (:func:`generate_batch`);
+    ``workers`` > 1 generates the chunks in a pool of spawned processes. The scenes are the
+    same whatever the number of workers.
     """
     plan = scene_plan(types, n, seed)
-    if not (duration_s >= MIN_DURATION_S and np.isfinite(duration_s)):
-        raise MapleInputError(f"duration must be at least {MIN_DURATION_S} s, got {duration_s}",
-                              field="duration_s")
+    _check_duration(duration_s)
     return _iter_scenes(plan, duration_s, int(workers), reject_unsafe, with_report)
 
 

@@ -3,7 +3,9 @@
 A scenario's setup function (:mod:`maple.scene.scenarios`) fills a :class:`SceneBuilder`:
 the ego, the scenario actors (optionally with :class:`Script` triggers), background traffic
 placed along lanes without overlaps, and upstream spawners. :meth:`SceneBuilder.simulate` then
-runs :func:`~maple.scene.expert.expert_step` for every step and returns the logged tracks.
+runs :func:`~maple.scene.expert.expert_step` for every step and returns the logged tracks
+(:func:`maple.scene.batch.simulate_batch` runs several builders' scenes in one expert call
+per step).
 """
 
 from __future__ import annotations
@@ -17,10 +19,8 @@ from maple.scene.behavior import EGO_MIX, draw_behaviors
 from maple.scene.expert import (
     ExpertParams,
     ExpertState,
-    expert_step,
     init_state,
     make_params,
-    poses_of,
     route_frame,
 )
 from maple.scene.roads import RoadLayout
@@ -221,74 +221,55 @@ class SceneBuilder:
 
     def simulate(self) -> tuple[np.ndarray, np.ndarray, ExpertParams, dict]:
         """Runs the expert; returns states ``(A, S, 5)``, valid ``(A, S)``, the params and a
-        log dict (``route`` (A, S) route index, ``s`` (A, S), ``lc_side`` (A, S) of the ego,
-        ``ego_lane_seq``)."""
-        w, S = self.world, self.num_steps
+        log dict (``route`` (A, S) route index, ``s`` (A, S), ``lc_side`` (A, S)). The same as
+        :func:`~maple.scene.batch.simulate_batch` of this scene alone."""
+        from maple.scene.batch import simulate_batch
+
+        return simulate_batch([self])[0]
+
+    def initial_state(self) -> ExpertState:
+        """The expert state at step 0 (agents spawning later inactive, static ones held)."""
         ag = self.agents
-        A = len(ag)
-        P = self.params()
         st = init_state([a.route for a in ag], [a.s for a in ag], [a.v for a in ag],
                         [a.d for a in ag], [a.spawn_step == 0 for a in ag])
         for i, a in enumerate(ag):
             if a.static:
                 st.v_cap[i] = 0.0
                 st.v[i] = 0.0
-        valid = np.zeros((S, A), bool)
-        routes = np.zeros((S, A), np.int64)
-        lc = np.zeros((S, A), np.int8)
-        fields = ("s", "d", "d_rate", "odo", "v", "a")
-        logs = {k: np.zeros((S, A)) for k in fields}
-        pending = [i for i, a in enumerate(ag) if a.spawn_step > 0]
-        keep = np.zeros(A, bool)
-        keep[0] = True
-        for sc in self.scripts:
-            keep[sc.agent] = True
-        last_d = np.full(A, np.inf)
-        for step in range(S):
-            if pending:
-                pending = self._spawn(st, pending, step)
-            if step % CULL_EVERY == 0:
-                last_d = self._cull(st, keep, last_d)
-            self._run_scripts(st, P, step)
-            valid[step] = st.active
-            routes[step] = st.route
-            lc[step] = st.lc_side
-            for k in fields:
-                logs[k][step] = getattr(st, k)
-            if step < S - 1:
-                st = expert_step(w, st, P, step)
-        flat = {k: v.ravel() for k, v in logs.items()}
-        states = poses_of(w, routes.ravel(), flat["s"], flat["d"], flat["d_rate"], flat["odo"],
-                          flat["v"], flat["a"], np.tile(P.weave, S), np.tile(P.wobble_phase, S))
-        states = states.reshape(S, A, 5).transpose(1, 0, 2).copy()
-        return states, valid.T.copy(), P, {"route": routes.T.copy(), "s": logs["s"].T.copy(),
-                                           "lc_side": lc.T.copy()}
+        return st
 
-    def _cull(self, st: ExpertState, keep: np.ndarray, last_d: np.ndarray) -> np.ndarray:
+    def cull(self, st: ExpertState, keep: np.ndarray, last_d: np.ndarray,
+             world: ExpertWorld) -> np.ndarray:
         """Ends the log of agents beyond ``CULL_DIST`` from the ego that moved away from it
         since the last check (the range of a sensor log); ``keep`` agents are never culled.
-        Returns the distances ``(A,)`` for the next check (inf for inactive agents)."""
+        Returns the distances ``(A,)`` for the next check (inf for inactive agents).
+
+        ``st`` holds this scene's agents on ``world`` (this scene's world, or a stack of
+        worlds, see :mod:`maple.scene.stack`, with its routes shifted); the same for
+        :meth:`spawn` and :meth:`run_scripts`."""
         on = np.flatnonzero(st.active & ~st.done)
         d = np.full(len(st.s), np.inf)
         if len(on) < 2:
             return d
-        c, _, _ = route_frame(self.world, st.route[on], st.s[on])
+        c, _, _ = route_frame(world, st.route[on], st.s[on])
         d[on] = np.linalg.norm(c - c[on == 0] if (on == 0).any() else c - c[:1], axis=1)
         gone = on[(d[on] > CULL_DIST) & (d[on] > last_d[on]) & ~keep[on]]
         st.done[gone] = True
         st.active[gone] = False
         return d
 
-    def _spawn(self, st: ExpertState, pending: list[int], step: int) -> list[int]:
+    def spawn(self, st: ExpertState, pending: list[int], step: int, world: ExpertWorld,
+              route_base: int = 0) -> list[int]:
         """Activates the pending agents due at ``step`` whose entry point is clear (no active
         agent within ``10 + 1.5 v`` m, agents activated just before included); returns the
-        agents still pending."""
+        agents still pending. ``route_base``: the first route of this scene's world in
+        ``world``."""
         due = [i for i in pending if self.agents[i].spawn_step <= step]
         if not due:
             return pending
         on = np.flatnonzero(st.active)
-        c = route_frame(self.world, st.route[on], st.s[on])[0] if len(on) else np.zeros((0, 2))
-        p0 = route_frame(self.world, np.array([self.agents[i].route for i in due]),
+        c = route_frame(world, st.route[on], st.s[on])[0] if len(on) else np.zeros((0, 2))
+        p0 = route_frame(world, np.array([self.agents[i].route for i in due]) + route_base,
                          np.array([self.agents[i].s for i in due]))[0]
         left, new = [], []
         for k, i in enumerate(due):
@@ -305,10 +286,11 @@ class SceneBuilder:
         waiting = [i for i in pending if self.agents[i].spawn_step > step]
         return sorted(left + waiting)
 
-    def _run_scripts(self, st: ExpertState, P: ExpertParams, step: int) -> None:
+    def run_scripts(self, st: ExpertState, step: int, world: ExpertWorld) -> None:
+        """Fires the scripts whose trigger holds at ``step`` (see :class:`Script`)."""
         if not self.scripts:
             return
-        w = self.world
+        w = world
         for sc in self.scripts:
             i = sc.agent
             if sc.fired_step >= 0:
@@ -347,16 +329,16 @@ class SceneBuilder:
             if sc.a_force is not None:
                 st.a_force[i] = sc.a_force
             if sc.force_lc is not None:
-                self._force_lane_change(st, i, sc.force_lc, sc.lateral_T)
+                self._force_lane_change(st, i, sc.force_lc, sc.lateral_T, world)
 
-    def _force_lane_change(self, st: ExpertState, i: int, side: int, duration: float) -> None:
+    def _force_lane_change(self, st: ExpertState, i: int, side: int, duration: float,
+                           w: ExpertWorld) -> None:
         """Switches agent ``i`` to the neighbour lane on ``side`` (0 left, 1 right) at once."""
-        w = self.world
         r = int(st.route[i])
         k = int(np.clip(st.s[i] / (w.length[r] / (w.n_pts[r] - 1)), 0, w.n_pts[r] - 1))
         lane = int(w.lane_at[r, k])
         nb = int(w.nb_lane[lane, side]) if lane >= 0 else -1
-        q = int(w.lc_route[r, lane, side, 0]) if nb >= 0 else -1
+        q = int(w.lc_target(r, lane, side, -1)) if nb >= 0 else -1
         if q < 0:
             return
         off = float(w.nb_offset[lane, side])

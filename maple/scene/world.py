@@ -93,6 +93,8 @@ class ExpertWorld:
         self.stride = self.pts.shape[1]
         self.pts_flat = self.pts.reshape(-1, 2)
         self.tan_flat = self.tan.reshape(-1, 2)
+        # segment vectors: row f is pts_flat[f + 1] - pts_flat[f] (the last row unused)
+        self.seg_flat = np.concatenate([np.diff(self.pts_flat, axis=0), np.zeros((1, 2))])
         self.k_max = self.n_pts - 2  # (R,) last segment index
         self.has_conflicts = bool(np.isfinite(self.conf_s).any())
 
@@ -108,6 +110,12 @@ class ExpertWorld:
         """Indices of vehicle routes that contain every lane in ``lane_ids``."""
         return [r for r, lanes in enumerate(self.routes)
                 if lanes and all(lid in lanes for lid in lane_ids)]
+
+    def lc_target(self, r, lane, side, goal):
+        """The route to switch to from route ``r`` on lane index ``lane`` towards ``side``
+        (0 left, 1 right) for an agent with goal sink ``goal`` (-1: keep the route's sink);
+        -1 where there is none. Arguments broadcast (ints or arrays)."""
+        return self.lc_route[r, lane, side, np.asarray(goal) + 1]
 
     def with_lights(self, states: np.ndarray) -> ExpertWorld:
         """A shallow copy with other per-step light states ``(NT, S)``."""
