@@ -6,7 +6,10 @@ report: the raw expert's counts of collisions / red-light runs / stop-sign viola
 any re-draw, and the final counts), then with ``--workers`` processes (throughput only; the
 scenes are the same). Also measures the traffic density around the ego in the training
 windows (:func:`window_density`, printed per scenario type; not timed) and the overtaking
-scenes' pass rates (:func:`overtake_passes`). Prints the figures and ends with one JSON line.
+scenes' pass rates (:func:`overtake_passes`). Prints the figures and ends with one JSON line
+(``wall_s_workers``: the wall time with ``--workers`` processes; ``loadavg_start`` /
+``loadavg_end``: the 1/5/15-minute load averages when the run started and ended: timings taken
+on a loaded machine, load above 1 on 2 cores, are not comparable with quiet ones).
 
     .venv/bin/python benchmarks/bench_generate.py --n 1000 [--workers 2]
 """
@@ -15,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 
 import numpy as np
@@ -136,6 +140,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2, help="worker processes of the second run "
                     "(0: skip it)")
     args = ap.parse_args()
+    load0 = [round(x, 2) for x in os.getloadavg()]
+    print(f"load average at start: {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}")
     t0 = time.perf_counter()
     agents, raw, final, attempts = [], dict.fromkeys(KINDS, 0), dict.fromkeys(KINDS, 0), 0
     raw_bad = 0
@@ -187,6 +193,9 @@ def main() -> None:
           f"{raw['stop_sign_violations']} stop-sign violations")
     print(f"final logs: {final['collisions']} collisions, {final['red_light_runs']} red-light "
           f"runs, {final['stop_sign_violations']} stop-sign violations")
+    load1 = [round(x, 2) for x in os.getloadavg()]
+    print(f"load average at end: {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
+    res.update({"loadavg_start": load0, "loadavg_end": load1})
     print(json.dumps(res))
 
 
