@@ -251,26 +251,33 @@ def _iter_scenes(plan: list[tuple[str, int]], duration_s: float, workers: int,
 # Assembly
 
 
+def _point_index(world: ExpertWorld, r: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """The route point ``(N,)`` at or before arc lengths ``s`` on routes ``r`` (both ``(N,)``),
+    clipped to the route."""
+    last = world.n_pts[r] - 1
+    return np.minimum(np.maximum(s / (world.length[r] / last), 0), last).astype(np.int64)
+
+
 def _commands(world: ExpertWorld, route: np.ndarray, s: np.ndarray, v: np.ndarray,
               lc_side: np.ndarray) -> np.ndarray:
-    """Ego navigation command per step ``(S,)`` int8 from its logged route and arc length."""
-    S = len(route)
-    out = np.full(S, int(Command.LANEFOLLOW), np.int8)
-    for t in range(S):
-        r = int(route[t])
-        h = world.length[r] / (world.n_pts[r] - 1)
-        k0 = int(np.clip(s[t] / h, 0, world.n_pts[r] - 1))
-        k1 = int(np.clip((s[t] + max(20.0, 3.0 * v[t])) / h, 0, world.n_pts[r] - 1))
-        lanes = world.lane_at[r, k0:k1 + 1]
-        lanes = lanes[lanes >= 0]
-        junction = lanes[world.lane_is_junction[lanes]]
-        if len(junction):
-            out[t] = world.lane_turn[junction[0]]
-        elif lc_side[t] > 0:
-            out[t] = int(Command.CHANGELANELEFT)
-        elif lc_side[t] < 0:
-            out[t] = int(Command.CHANGELANERIGHT)
-    return out
+    """Ego navigation command per step ``(S,)`` int8 from its logged route and arc length: the
+    turn of the first junction lane within ``max(20, 3 v)`` m ahead, else the lane change under
+    way, else LANEFOLLOW."""
+    r = np.asarray(route, np.int64)
+    k0 = _point_index(world, r, s)
+    k1 = _point_index(world, r, s + np.maximum(20.0, 3.0 * v))
+    # per route point: the next point (at or after it) on a junction lane
+    lanes = world.lane_at
+    junction = (lanes >= 0) & world.lane_is_junction[np.maximum(lanes, 0)]
+    cols = np.arange(lanes.shape[1])
+    nxt = np.minimum.accumulate(np.where(junction, cols, len(cols))[:, ::-1], axis=1)[:, ::-1]
+    first = nxt[r, k0]
+    has = first <= k1
+    turn = world.lane_turn[lanes[r, np.minimum(first, len(cols) - 1)]]
+    change = np.where(lc_side > 0, int(Command.CHANGELANELEFT),
+                      np.where(lc_side < 0, int(Command.CHANGELANERIGHT),
+                               int(Command.LANEFOLLOW)))
+    return np.where(has, turn, change).astype(np.int8)
 
 
 def _q(x: np.ndarray, digits: int) -> np.ndarray:
@@ -286,17 +293,11 @@ def _assemble(spec: ScenarioSpec, seed: int, ctx: ScenarioContext, states: np.nd
     ag = ctx.agents
     # ego route: lanes followed, then the rest of the final route; polyline: path + beyond
     ego_r, ego_s = log["route"][0], log["s"][0]
-    seq: list[int] = []
-    for t in range(len(ego_r)):
-        if not valid[0, t]:
-            continue
-        r = int(ego_r[t])
-        h = world.length[r] / (world.n_pts[r] - 1)
-        k = int(np.clip(ego_s[t] / h, 0, world.n_pts[r] - 1))
-        li = int(world.lane_at[r, k])
-        lid = world.map.lanes[li].id
-        if not seq or seq[-1] != lid:
-            seq.append(lid)
+    on = valid[0]
+    r_on = ego_r[on].astype(np.int64)
+    lane_ids = np.array([ln.id for ln in world.map.lanes], np.int64)
+    lids = lane_ids[world.lane_at[r_on, _point_index(world, r_on, ego_s[on])]]
+    seq: list[int] = [int(x) for x in lids[np.concatenate([[True], lids[1:] != lids[:-1]])]]
     last = int(np.flatnonzero(valid[0])[-1])
     r_end = int(ego_r[last])
     for lid in world.routes[r_end]:
@@ -308,7 +309,7 @@ def _assemble(spec: ScenarioSpec, seed: int, ctx: ScenarioContext, states: np.nd
     step = max(int(len(path) / 60), 1)
     path = path[::step]
     h = world.length[r_end] / (world.n_pts[r_end] - 1)
-    k_end = int(np.clip(ego_s[last] / h, 0, world.n_pts[r_end] - 1))
+    k_end = int(min(max(ego_s[last] / h, 0), world.n_pts[r_end] - 1))
     beyond = world.pts[r_end, k_end + 3:world.n_pts[r_end]:3]
     beyond = beyond[: int(60.0 / (3 * h)) + 1]
     route_pts = np.concatenate([path, beyond], axis=0)

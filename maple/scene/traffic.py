@@ -129,8 +129,8 @@ class SceneBuilder:
     def _route_s_of(self, a: AgentSpec, route: int) -> float | None:
         """Agent ``a``'s arc length on ``route`` when it is on a lane of that route."""
         w = self.world
-        k = int(np.clip(a.s / (w.length[a.route] / (w.n_pts[a.route] - 1)), 0,
-                        w.n_pts[a.route] - 1))
+        last = w.n_pts[a.route] - 1
+        k = int(min(max(a.s / (w.length[a.route] / last), 0), last))
         li = int(w.lane_at[a.route, k])
         if li < 0 or np.isnan(w.lane_start[route, li]) or abs(a.d) > 2.0:
             return None
@@ -267,16 +267,20 @@ class SceneBuilder:
         due = [i for i in pending if self.agents[i].spawn_step <= step]
         if not due:
             return pending
+        p0 = self._entry_points(world, route_base)[due]
+        near = np.array([10.0 + 1.5 * self.agents[i].v for i in due])
         on = np.flatnonzero(st.active)
-        c = route_frame(world, st.route[on], st.s[on])[0] if len(on) else np.zeros((0, 2))
-        p0 = route_frame(world, np.array([self.agents[i].route for i in due]) + route_base,
-                         np.array([self.agents[i].s for i in due]))[0]
+        if len(on):  # an active agent within reach of the entry point (due x active)
+            c = route_frame(world, st.route[on], st.s[on])[0]
+            dx = c[None, :, 0] - p0[:, None, 0]
+            dy = c[None, :, 1] - p0[:, None, 1]
+            taken = (np.sqrt(dx * dx + dy * dy) < near[:, None]).any(axis=1)
+        else:
+            taken = np.zeros(len(due), bool)
         left, new = [], []
         for k, i in enumerate(due):
             a = self.agents[i]
-            near = 10.0 + 1.5 * a.v
-            ok = not (len(c) and (np.linalg.norm(c - p0[k], axis=1) < near).any())
-            ok = ok and not any(np.linalg.norm(q - p0[k]) < near for q in new)
+            ok = not taken[k] and not any(np.linalg.norm(q - p0[k]) < near[k] for q in new)
             if ok:
                 st.active[i] = True
                 st.s[i] = a.s
@@ -285,6 +289,15 @@ class SceneBuilder:
                 left.append(i)
         waiting = [i for i in pending if self.agents[i].spawn_step > step]
         return sorted(left + waiting)
+
+    def _entry_points(self, world: ExpertWorld, route_base: int) -> np.ndarray:
+        """Every agent's starting point ``(A, 2)`` on ``world`` (computed once per world)."""
+        cached = getattr(self, "_entries", None)  # (world, points)
+        if cached is None or cached[0] is not world:
+            r = np.array([a.route for a in self.agents]) + route_base
+            cached = (world, route_frame(world, r, np.array([a.s for a in self.agents]))[0])
+            self._entries = cached
+        return cached[1]
 
     def run_scripts(self, st: ExpertState, step: int, world: ExpertWorld) -> None:
         """Fires the scripts whose trigger holds at ``step`` (see :class:`Script`)."""
