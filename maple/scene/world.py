@@ -36,6 +36,7 @@ one from a loaded scene).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -216,9 +217,13 @@ def build_world(m: SceneMap, walk_paths: list[np.ndarray] | None = None,
         kappa = np.abs(np.gradient(psi)) / step if len(psi) > 1 else np.zeros(1)
         kappa = np.concatenate([kappa, kappa[-1:]])
         vc = np.sqrt(A_LAT_REF / np.maximum(kappa, 1e-4))
-        for k in range(n - 2, -1, -1):  # anticipate: reachable at B_REF from what lies ahead
-            lim[k] = min(lim[k], np.sqrt(lim[k + 1] ** 2 + 2 * B_REF * step))
-            vc[k] = min(vc[k], np.sqrt(vc[k + 1] ** 2 + 2 * B_REF * step))
+        # anticipate: reachable at B_REF from what lies ahead (a sequential pass, on Python
+        # floats: the same IEEE operations as on numpy scalars, much faster)
+        lim_l, vc_l, acc = lim.tolist(), vc.tolist(), float(2 * B_REF * step)
+        for k in range(n - 2, -1, -1):
+            lim_l[k] = min(lim_l[k], math.sqrt(lim_l[k + 1] ** 2 + acc))
+            vc_l[k] = min(vc_l[k], math.sqrt(vc_l[k + 1] ** 2 + acc))
+        lim, vc = np.array(lim_l), np.array(vc_l)
         vlim[r, :n], vlim[r, n:] = lim, lim[-1]
         vcurve[r, :n], vcurve[r, n:] = vc, vc[-1]
 
@@ -403,11 +408,12 @@ def build_world(m: SceneMap, walk_paths: list[np.ndarray] | None = None,
         n = n_pts[r]
         h = length[r] / (n - 1)
         jl = lane_at[r, :n]
-        isj = (jl >= 0) & is_junc[np.maximum(jl, 0)]
-        nxt = np.inf
+        isj = ((jl >= 0) & is_junc[np.maximum(jl, 0)]).tolist()
+        nxt, h, ahead = np.inf, float(h), [0.0] * n
         for kk in range(n - 1, -1, -1):
             nxt = 0.0 if isj[kk] else nxt + h
-            junction_ahead[r, kk] = nxt
+            ahead[kk] = nxt
+        junction_ahead[r, :n] = ahead
     lights = (np.stack([tl.states for tl in m.traffic_lights]).astype(np.int8)
               if m.traffic_lights else np.zeros((0, num_steps), np.int8))
     lights = np.where(lights == int(LightState.UNKNOWN), int(LightState.GREEN), lights)
