@@ -442,7 +442,7 @@ def expert_step(world: ExpertWorld, state: ExpertState, params: ExpertParams, st
 
     idx = act
     new.route[idx] = route_new
-    new._packed()[:, idx] = np.stack([  # the float fields, in _FLOAT_FIELDS order
+    new._packed()[:, idx] = np.stack([  # the float fields, in FLOAT_FIELDS order
         s_next, d_new, v_next, (v_next - v) / DT, lat_from, lat_to, lat_t, lat_T,
         np.where(cleared, s_line, S.sign_cleared), timer, cooldown, yield_front, S.v_cap,
         S.a_force, (d_new - d_base) / DT, S.odo + travel])

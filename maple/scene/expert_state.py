@@ -115,9 +115,11 @@ class ExpertState:
             setattr(self, k, buf[i])
 
     def _packed(self) -> np.ndarray:
-        """The float buffer, re-packed if a float field was rebound to another array."""
+        """The float buffer, re-packed if a float field was rebound to another array (the
+        buffer may itself be a view of a larger state's, see :func:`state_view`)."""
         buf = self._buf
-        if not all(getattr(self, k).base is buf for k in FLOAT_FIELDS):
+        owner = buf if buf.base is None else buf.base
+        if not all(getattr(self, k).base is owner for k in FLOAT_FIELDS):
             buf = np.stack([np.asarray(getattr(self, k), float) for k in FLOAT_FIELDS])
             self._set_buf(buf)
         return buf
@@ -254,8 +256,8 @@ def select_state(s: ExpertState, idx: np.ndarray) -> ExpertState:
 
 def state_view(s: ExpertState, lo: int, hi: int) -> ExpertState:
     """Agents ``lo:hi`` of ``s`` as views: writing an element of a field of the result writes
-    ``s`` (do not rebind its fields)."""
-    return ExpertState._from(s._buf[:, lo:hi], {k: getattr(s, k)[lo:hi] for k in OTHER_FIELDS},
+    ``s`` (rebinding a field detaches it)."""
+    return ExpertState._from(s._packed()[:, lo:hi], {k: getattr(s, k)[lo:hi] for k in OTHER_FIELDS},
                              s.t)
 
 

@@ -7,7 +7,7 @@ import pytest
 
 from maple.scene import roads
 from maple.scene.expert import agent_poses, expert_step, init_state, make_params
-from maple.scene.expert_state import concat_params, concat_states, groups_of
+from maple.scene.expert_state import concat_params, concat_states, groups_of, state_view
 from maple.scene.stack import stack_worlds
 from maple.scene.types import AgentType, Behavior
 from maple.scene.world import build_world
@@ -98,3 +98,16 @@ def test_lc_target_of_stack_matches_parts():
         got = sw.lc_target(r + rb, lane + lb, side, np.where(goal >= 0, goal + gb, -1))
         assert np.array_equal(got, np.where(ref >= 0, ref + rb, -1))
         assert (ref >= 0).any()
+
+
+def test_state_view_writes_through():
+    w, st, P = _highway_case(1)
+    both = concat_states([st, st.copy()], [0, 0])
+    view = state_view(both, 4, 8)
+    view.s[1] = 123.0
+    view.active[2] = False
+    assert both.s[5] == 123.0 and not both.active[6]
+    assert view._packed().base is not None  # still a view after the check of its buffer
+    view.s[0] = 7.0
+    assert both.s[4] == 7.0
+    assert both.copy().s[4] == 7.0 and both._packed()[0, 4] == 7.0
