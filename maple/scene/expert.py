@@ -2,7 +2,8 @@
 
 Every agent (the ego included) follows a *route* of an :class:`~maple.scene.world.ExpertWorld`
 at arc length ``s`` with a lateral offset ``d`` (left positive). One call of
-:func:`expert_step` advances all agents by ``DT`` at once, vectorized over agents in numpy:
+:func:`expert_step` advances all agents by ``DT`` at once, vectorized over agents in numpy (the
+agents of several independent scenes too: ``ExpertParams.group``, :mod:`maple.scene.batch`):
 
 1. **Perception** (privileged): every nearby agent is projected onto each agent's route
    (arc-length gap, lateral offset, heading and speed along the route), so that leaders are
