@@ -36,6 +36,7 @@ one from a loaded scene).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -93,6 +94,8 @@ class ExpertWorld:
         self.stride = self.pts.shape[1]
         self.pts_flat = self.pts.reshape(-1, 2)
         self.tan_flat = self.tan.reshape(-1, 2)
+        # segment vectors: row f is pts_flat[f + 1] - pts_flat[f] (the last row unused)
+        self.seg_flat = np.concatenate([np.diff(self.pts_flat, axis=0), np.zeros((1, 2))])
         self.k_max = self.n_pts - 2  # (R,) last segment index
         self.has_conflicts = bool(np.isfinite(self.conf_s).any())
 
@@ -108,6 +111,12 @@ class ExpertWorld:
         """Indices of vehicle routes that contain every lane in ``lane_ids``."""
         return [r for r, lanes in enumerate(self.routes)
                 if lanes and all(lid in lanes for lid in lane_ids)]
+
+    def lc_target(self, r, lane, side, goal):
+        """The route to switch to from route ``r`` on lane index ``lane`` towards ``side``
+        (0 left, 1 right) for an agent with goal sink ``goal`` (-1: keep the route's sink);
+        -1 where there is none. Arguments broadcast (ints or arrays)."""
+        return self.lc_route[r, lane, side, np.asarray(goal) + 1]
 
     def with_lights(self, states: np.ndarray) -> ExpertWorld:
         """A shallow copy with other per-step light states ``(NT, S)``."""
@@ -208,9 +217,13 @@ def build_world(m: SceneMap, walk_paths: list[np.ndarray] | None = None,
         kappa = np.abs(np.gradient(psi)) / step if len(psi) > 1 else np.zeros(1)
         kappa = np.concatenate([kappa, kappa[-1:]])
         vc = np.sqrt(A_LAT_REF / np.maximum(kappa, 1e-4))
-        for k in range(n - 2, -1, -1):  # anticipate: reachable at B_REF from what lies ahead
-            lim[k] = min(lim[k], np.sqrt(lim[k + 1] ** 2 + 2 * B_REF * step))
-            vc[k] = min(vc[k], np.sqrt(vc[k + 1] ** 2 + 2 * B_REF * step))
+        # anticipate: reachable at B_REF from what lies ahead (a sequential pass, on Python
+        # floats: the same IEEE operations as on numpy scalars, much faster)
+        lim_l, vc_l, acc = lim.tolist(), vc.tolist(), float(2 * B_REF * step)
+        for k in range(n - 2, -1, -1):
+            lim_l[k] = min(lim_l[k], math.sqrt(lim_l[k + 1] ** 2 + acc))
+            vc_l[k] = min(vc_l[k], math.sqrt(vc_l[k + 1] ** 2 + acc))
+        lim, vc = np.array(lim_l), np.array(vc_l)
         vlim[r, :n], vlim[r, n:] = lim, lim[-1]
         vcurve[r, :n], vcurve[r, n:] = vc, vc[-1]
 
@@ -395,11 +408,12 @@ def build_world(m: SceneMap, walk_paths: list[np.ndarray] | None = None,
         n = n_pts[r]
         h = length[r] / (n - 1)
         jl = lane_at[r, :n]
-        isj = (jl >= 0) & is_junc[np.maximum(jl, 0)]
-        nxt = np.inf
+        isj = ((jl >= 0) & is_junc[np.maximum(jl, 0)]).tolist()
+        nxt, h, ahead = np.inf, float(h), [0.0] * n
         for kk in range(n - 1, -1, -1):
             nxt = 0.0 if isj[kk] else nxt + h
-            junction_ahead[r, kk] = nxt
+            ahead[kk] = nxt
+        junction_ahead[r, :n] = ahead
     lights = (np.stack([tl.states for tl in m.traffic_lights]).astype(np.int8)
               if m.traffic_lights else np.zeros((0, num_steps), np.int8))
     lights = np.where(lights == int(LightState.UNKNOWN), int(LightState.GREEN), lights)
