@@ -179,7 +179,11 @@ def batch_stream(ds: SceneWindowDataset, batch_size: int, seed: int,
         loader = DataLoader(items, batch_sampler=sampler, num_workers=workers,
                             collate_fn=collate, prefetch_factor=prefetch,
                             worker_init_fn=_worker_init, persistent_workers=False,
-                            pin_memory=pin_memory)
+                            pin_memory=pin_memory,
+                            # its own generator: the loader's worker seed must not draw from
+                            # the global RNG, which the step's sampling uses (and a resumed
+                            # run restores at the checkpoint, after the loader starts)
+                            generator=torch.Generator().manual_seed(seed))
         it = iter(loader)
         try:
             yield from it

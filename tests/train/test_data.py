@@ -51,6 +51,16 @@ def test_loader_workers_yield_the_in_process_batches(dataset, workers):
     assert all(same_batch(a, b) for a, b in zip(ref[3:], again, strict=True))
 
 
+def test_the_loader_leaves_the_global_rng_alone(dataset):
+    # the step samples from torch's global RNG, which a resumed run restores from its
+    # checkpoint: starting the loader must not draw from it
+    torch.manual_seed(5)
+    ref = torch.rand(3)
+    torch.manual_seed(5)
+    take(batch_stream(dataset, 4, seed=0, workers=1), 0, 1)
+    assert torch.equal(torch.rand(3), ref)
+
+
 def test_closing_the_stream_stops_the_workers(dataset):
     before = len(multiprocessing.active_children())
     it = batch_stream(dataset, 4, seed=0, workers=2)(0)
