@@ -8,7 +8,8 @@ colours uint8 RGB. Traces are read through :func:`workbench.rerun_log.sample_vie
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -129,10 +130,15 @@ def _min_finite(x: np.ndarray) -> float:
     return float(np.min(x)) if x.size else math.inf
 
 
+def _as_view(trace: Any, sample: int) -> SampleView:
+    return trace if isinstance(trace, SampleView) else sample_view(trace, sample)
+
+
 def comparison_table(traces: Mapping[str, Any], sample: int = 0, member: int = 0,
                      reward_config: RewardConfig | None = None) -> list[dict[str, Any]]:
-    """One row per setup (``traces``: setup name -> :class:`~maple.rollout.RolloutTrace`) for
-    sample ``sample``, group member ``member``. Keys:
+    """One row per setup (``traces``: setup name -> :class:`~maple.rollout.RolloutTrace`, or
+    its :func:`~workbench.rerun_log.sample_view` of sample ``sample``, which saves computing
+    it again) for sample ``sample``, group member ``member``. Keys:
 
     ``setup``; ``collisions`` number of agents in a collision at some frame 1..T;
     ``ego_collision`` bool; ``min_ttc`` seconds over valid agents and frames 1..T (inf: none);
@@ -144,7 +150,7 @@ def comparison_table(traces: Mapping[str, Any], sample: int = 0, member: int = 0
     cfg = reward_config or RewardConfig()
     rows = []
     for name, trace in traces.items():
-        v = sample_view(trace, sample)
+        v = _as_view(trace, sample)
         valid = v.valid[member, 1:] & v.mask  # (T, A)
         coll = (v.collision[member, 1:] & valid).any(0)
         ttc = v.ttc[member, 1:][valid]
@@ -168,15 +174,15 @@ def comparison_table(traces: Mapping[str, Any], sample: int = 0, member: int = 0
 
 def comparison_series(traces: Mapping[str, Any], sample: int = 0, member: int = 0,
                       ttc_clip: float = 3.0) -> dict[str, Any]:
-    """Series for plots, per setup name: ``frames`` setup -> (R,) frame indices; ``ttc_min``
-    setup -> (R,) minimum TTC over valid agents (clipped to ``ttc_clip`` s, which also stands
-    for none; NaN where no agent is valid); ``ego_ttc`` setup -> (R,) the ego's (same
-    clipping); ``reward_step`` setup -> (T,) the controlled agents' vehicle reward summed per
-    step d = 1..T (empty without rewards)."""
+    """Series for plots (``traces`` as for :func:`comparison_table`), per setup name:
+    ``frames`` setup -> (R,) frame indices; ``ttc_min`` setup -> (R,) minimum TTC over valid
+    agents (clipped to ``ttc_clip`` s, which also stands for none; NaN where no agent is
+    valid); ``ego_ttc`` setup -> (R,) the ego's (same clipping); ``reward_step`` setup -> (T,)
+    the controlled agents' vehicle reward summed per step d = 1..T (empty without rewards)."""
     out: dict[str, dict[str, np.ndarray]] = {"frames": {}, "ttc_min": {}, "ego_ttc": {},
                                              "reward_step": {}}
     for name, trace in traces.items():
-        v = sample_view(trace, sample)
+        v = _as_view(trace, sample)
         valid = v.valid[member] & v.mask  # (R, A)
         ttc = np.minimum(v.ttc[member], ttc_clip)
         masked = np.where(valid, ttc, np.inf).min(1)
@@ -205,17 +211,36 @@ LOG_COLOR = np.array([60, 60, 60], dtype=np.uint8)
 
 def _segments(strips: list[np.ndarray], colors: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Line strips (each (n_i, 3)) with one colour each -> segments (N, 2, 3) float32 and
-    per-endpoint colours (N, 2, 3) uint8."""
-    segs, cols = [], []
-    for p, c in zip(strips, colors, strict=True):
-        if len(p) < 2:
-            continue
-        segs.append(np.stack([p[:-1], p[1:]], 1))
-        cols.append(np.broadcast_to(np.asarray(c, np.uint8), (len(p) - 1, 2, 3)))
-    if not segs:
+    per-endpoint colours (N, 2, 3) uint8 (strips of fewer than two points are skipped)."""
+    if len(strips) != len(colors):
+        raise ValueError(f"{len(strips)} strips but {len(colors)} colours")
+    keep = [i for i, p in enumerate(strips) if len(p) >= 2]
+    if not keep:
         return np.zeros((0, 2, 3), np.float32), np.zeros((0, 2, 3), np.uint8)
-    return (np.concatenate(segs).astype(np.float32),
-            np.ascontiguousarray(np.concatenate(cols), dtype=np.uint8))
+    pts = np.concatenate([np.asarray(strips[i], np.float32) for i in keep])
+    lens = np.array([len(strips[i]) for i in keep])
+    start = np.ones(len(pts), bool)
+    start[np.cumsum(lens) - 1] = False  # a strip's last point starts no segment
+    idx = np.flatnonzero(start)
+    segs = np.stack([pts[idx], pts[idx + 1]], 1)
+    rgb = np.repeat(np.stack([np.asarray(colors[i], np.uint8) for i in keep]), lens - 1, 0)
+    return segs, np.ascontiguousarray(np.broadcast_to(rgb[:, None], (len(rgb), 2, 3)))
+
+
+def _polyline_segments(pts: np.ndarray, z: float) -> np.ndarray:
+    """(n, K, 2) polylines of K points -> (n (K - 1), 2, 3) float32 segments at height z."""
+    n, k = pts.shape[:2]
+    segs = np.empty((n, max(k - 1, 0), 2, 3), np.float32)
+    segs[:, :, 0, :2] = pts[:, :-1]
+    segs[:, :, 1, :2] = pts[:, 1:]
+    segs[..., 2] = z
+    return segs.reshape(-1, 2, 3)
+
+
+def _endpoint_colors(rgb: np.ndarray, per: int) -> np.ndarray:
+    """(n, 3) colours, each for ``per`` consecutive segments -> (n per, 2, 3) uint8."""
+    rgb = np.repeat(np.asarray(rgb, np.uint8).reshape(-1, 3), per, 0)
+    return np.ascontiguousarray(np.broadcast_to(rgb[:, None], (len(rgb), 2, 3)))
 
 
 def strips_to_segments(strips: list[np.ndarray], color: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -230,30 +255,37 @@ def trajectory_segments(view: SampleView, step: int, member: int = 0, z: float =
     ``plans``: each valid controlled agent's decoded plan at that frame, from its box centre,
     coloured by its planner (:data:`PLANNER_PALETTE`; :data:`LOG_COLOR` without one);
     ``motion``: each valid background agent's followed motion mode (grey);
-    ``driven``: every valid agent's path over frames 0..step in its role colour.
-    Each is ``(segments (N, 2, 3) float32, colours (N, 2, 3) uint8)`` at height ``z``.
+    ``driven``: every valid agent's path over frames 0..step (its valid frames joined in
+    order) in its role colour.
+    Each is ``(segments (N, 2, 3) float32, colours (N, 2, 3) uint8)`` at height ``z``, agents
+    in slot order (computed without a loop over agents).
     """
     d = int(np.clip(step, 0, view.num_frames - 1))
     ok = view.mask & view.valid[member, d]
     nc = view.num_controlled
-    plans, pc, motion = [], [], []
-    for a in np.flatnonzero(ok):
-        start = view.positions[member, d, a][None]
-        if a < nc:
-            plans.append(_xyz(np.concatenate([start, view.plans[member, d, a]]), z))
-            p = int(view.planner[member, a])
-            pc.append(PLANNER_PALETTE[p % len(PLANNER_PALETTE)] if p >= 0 else LOG_COLOR)
-        else:
-            motion.append(_xyz(np.concatenate([start, view.background[member, d, a]]), z))
-    driven, dc = [], []
-    for a in np.flatnonzero(view.mask):
-        seen = view.valid[member, : d + 1, a]
-        if seen.sum() >= 2:
-            driven.append(_xyz(view.positions[member, : d + 1, a][seen], z))
-            dc.append(ROLE_COLORS[view.roles[a]])
-    return {"plans": _segments(plans, pc),
-            "motion": _segments(motion, [np.array([170, 170, 170], np.uint8)] * len(motion)),
-            "driven": _segments(driven, dc)}
+    ctrl = np.flatnonzero(ok[:nc])
+    bg = nc + np.flatnonzero(ok[nc:])
+    start = view.positions[member, d]
+    plans = np.concatenate([start[ctrl, None], view.plans[member, d, ctrl]], 1)
+    motion = np.concatenate([start[bg, None], view.background[member, d, bg]], 1)
+    p = view.planner[member, ctrl]
+    pc = np.where((p >= 0)[:, None], PLANNER_PALETTE[np.maximum(p, 0) % len(PLANNER_PALETTE)],
+                  LOG_COLOR)
+    w = plans.shape[1] - 1
+    wm = motion.shape[1] - 1
+    # driven: consecutive valid frames 0..d of each agent in use, agent by agent
+    seen = (view.valid[member, : d + 1] & view.mask).T  # (A, d + 1)
+    agent, frame = np.nonzero(seen)
+    pts = view.positions[member, frame, agent]
+    join = np.flatnonzero(agent[:-1] == agent[1:])
+    driven = np.empty((len(join), 2, 3), np.float32)
+    driven[:, 0, :2], driven[:, 1, :2], driven[..., 2] = pts[join], pts[join + 1], z
+    dc = ROLE_COLORS[view.roles[agent[join]]].astype(np.uint8)
+    return {"plans": (_polyline_segments(plans, z), _endpoint_colors(pc, w)),
+            "motion": (_polyline_segments(motion, z),
+                       _endpoint_colors(np.full((len(bg), 3), 170, np.uint8), wm)),
+            "driven": (driven, np.ascontiguousarray(np.broadcast_to(dc[:, None],
+                                                                    (len(dc), 2, 3))))}
 
 
 def _fmt(v: Any) -> str:
@@ -355,3 +387,80 @@ def pick_box(centers: np.ndarray, yaws: np.ndarray, sizes: np.ndarray, point: np
     dist = np.hypot(rel[:, 0], rel[:, 1])
     j = int(np.argmin(dist))
     return j if dist[j] <= max_distance else None
+
+
+# ------------------------------------------------------------------------------------------
+# what one redraw shows
+
+COLLISION_RGB = np.array([255, 0, 255], np.uint8)
+"""Box colour of an agent in a collision at the shown frame."""
+SELECTED_RGB = np.array([255, 200, 0], np.uint8)
+"""Box colour of the selected agent."""
+
+
+@dataclass
+class CopyDrawables:
+    """One setup's copy of the scene at one rollout frame, moved to its offset: the arrays its
+    scene handles show. n boxes (the agents valid at the frame):
+
+    ``ids`` agent ids; ``centers`` (n, 3) float32; ``yaws`` (n,) float32; ``sizes`` (n, 3)
+    float32 [length, width, height]; ``rgb`` (n, 3) uint8 (role, :data:`COLLISION_RGB`,
+    :data:`SELECTED_RGB`); ``labels`` controlled slot -> (text, position (3,) above its box);
+    ``lines`` ``plans`` / ``motion`` / ``driven`` -> (segments (N, 2, 3) float32, colours
+    (N, 2, 3) uint8) as :func:`trajectory_segments`; ``lights`` (positions (L, 3) float32,
+    colours (L, 3) uint8) at the frame's scene step.
+    """
+
+    ids: list[str]
+    centers: np.ndarray
+    yaws: np.ndarray
+    sizes: np.ndarray
+    rgb: np.ndarray
+    labels: dict[int, tuple[str, np.ndarray]]
+    lines: dict[str, tuple[np.ndarray, np.ndarray]]
+    lights: tuple[np.ndarray, np.ndarray]
+
+
+def frame_drawables(views: Sequence[SampleView], offsets: np.ndarray, step: int, scene: Scene,
+                    t: int, selected: str | None = None, label_height: float = 1.5
+                    ) -> list[CopyDrawables]:
+    """The drawables of every setup's copy (``views`` in setup order, ``offsets`` (n, 2) from
+    :func:`setup_offsets`) at rollout frame ``step`` of the window starting at scene step
+    ``t``; the agent ``selected`` is coloured :data:`SELECTED_RGB`."""
+    out = []
+    for v, o in zip(views, offsets, strict=True):
+        off = np.array([o[0], o[1], 0.0], np.float32)
+        boxes = agent_boxes(v, step)
+        rgb = boxes["rgb"].astype(np.uint8)
+        rgb[boxes["collision"]] = COLLISION_RGB
+        if selected is not None:
+            rgb[[i == selected for i in boxes["ids"]]] = SELECTED_RGB
+        centers = boxes["centers"] + off
+        top = np.array([0.0, 0.0, label_height], np.float32)
+        labels = {int(slot): (boxes["labels"][j], centers[j] + top)
+                  for j, slot in enumerate(boxes["slots"]) if slot < v.num_controlled}
+        lines = {k: (s + off, c) for k, (s, c) in trajectory_segments(v, step).items()}
+        d = int(np.clip(step, 0, v.num_frames - 1))
+        lp, lc = light_colors(scene, int(t + d * round(v.dt / scene.meta.dt)))
+        out.append(CopyDrawables(ids=boxes["ids"], centers=centers, yaws=boxes["yaws"],
+                                 sizes=boxes["sizes"], rgb=rgb, labels=labels, lines=lines,
+                                 lights=(lp + off, lc)))
+    return out
+
+
+def map_drawables(scene: Scene, box: tuple[float, float, float, float], offsets: np.ndarray,
+                  colors: Mapping[str, Any]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The map inside ``box`` (:func:`focus_box`) repeated at every offset (n, 2): kind (the
+    keys of ``colors``, from :data:`MAP_ARRAY_KINDS`) -> (segments (N, 2, 3) float32, colours
+    (N, 2, 3) uint8 in that kind's colour)."""
+    arrays = map_arrays(scene)
+    out = {}
+    for kind, rgb in colors.items():
+        segs, cols = strips_to_segments(clip_strips(arrays[kind], box), rgb)
+        if len(segs):
+            shift = np.zeros((len(offsets), 1, 1, 3), np.float32)
+            shift[:, 0, 0, :2] = offsets
+            segs = (segs[None] + shift).reshape(-1, 2, 3)
+            cols = np.ascontiguousarray(np.tile(cols, (len(offsets), 1, 1)))
+        out[kind] = (segs, cols)
+    return out

@@ -12,10 +12,12 @@ from maple.rollout import rollout
 from maple.scene.types import LightState
 from tests.helpers import tiny_scene
 from tests.model.conftest import tiny_model
-from workbench.rerun_log import sample_view
+from workbench.rerun_log import ROLE_COLORS, sample_view
 from workbench.views import (
+    COLLISION_RGB,
     LOG_COLOR,
     PLANNER_PALETTE,
+    SELECTED_RGB,
     TABLE_COLUMNS,
     TABLE_REWARDS,
     agent_boxes,
@@ -23,11 +25,14 @@ from workbench.views import (
     comparison_series,
     comparison_table,
     focus_box,
+    frame_drawables,
     light_colors,
     map_arrays,
+    map_drawables,
     pick_box,
     scene_extent,
     setup_offsets,
+    strips_to_segments,
     table_markdown,
     trajectory_segments,
 )
@@ -137,6 +142,124 @@ def test_trajectory_segments(traces):
     drv, _ = segs["driven"]
     seen = (v.valid[0, : d + 1] & v.mask).sum(0)
     assert drv.shape[0] == int((seen[seen >= 2] - 1).sum())
+
+
+def _loop_segments(strips, colors):
+    """The reference: one strip at a time."""
+    segs, cols = [], []
+    for p, c in zip(strips, colors, strict=True):
+        if len(p) >= 2:
+            segs.append(np.stack([p[:-1], p[1:]], 1))
+            cols.append(np.broadcast_to(np.asarray(c, np.uint8), (len(p) - 1, 2, 3)))
+    if not segs:
+        return np.zeros((0, 2, 3), np.float32), np.zeros((0, 2, 3), np.uint8)
+    return np.concatenate(segs).astype(np.float32), np.concatenate(cols).astype(np.uint8)
+
+
+def _loop_trajectories(view, d, z=0.05):
+    """The reference trajectories, agent by agent."""
+    def xyz(p):
+        return np.c_[p, np.full(len(p), z)].astype(np.float32)
+    ok = view.mask & view.valid[0, d]
+    nc = view.num_controlled
+    plans, pc, motion = [], [], []
+    for a in np.flatnonzero(ok):
+        start = view.positions[0, d, a][None]
+        if a < nc:
+            plans.append(xyz(np.concatenate([start, view.plans[0, d, a]])))
+            p = int(view.planner[0, a])
+            pc.append(PLANNER_PALETTE[p % len(PLANNER_PALETTE)] if p >= 0 else LOG_COLOR)
+        else:
+            motion.append(xyz(np.concatenate([start, view.background[0, d, a]])))
+    driven, dc = [], []
+    for a in np.flatnonzero(view.mask):
+        seen = view.valid[0, : d + 1, a]
+        if seen.sum() >= 2:
+            driven.append(xyz(view.positions[0, : d + 1, a][seen]))
+            dc.append(ROLE_COLORS[view.roles[a]])
+    return {"plans": _loop_segments(plans, pc),
+            "motion": _loop_segments(motion, [np.array([170, 170, 170])] * len(motion)),
+            "driven": _loop_segments(driven, dc)}
+
+
+def test_vectorised_segments_match_the_loop(traces):
+    rng = np.random.default_rng(0)
+    strips = [rng.normal(size=(n, 3)).astype(np.float32) for n in (3, 1, 0, 5, 2)]
+    colors = [rng.integers(0, 255, 3) for _ in strips]
+    got, want = strips_to_segments(strips, (1, 2, 3)), _loop_segments(strips, [(1, 2, 3)] * 5)
+    np.testing.assert_array_equal(got[0], want[0])
+    np.testing.assert_array_equal(got[1], want[1])
+    from workbench.views import _segments
+
+    got = _segments(strips, colors)
+    want = _loop_segments(strips, colors)
+    assert got[0].shape == (2 + 4 + 1, 2, 3)
+    np.testing.assert_array_equal(got[0], want[0])
+    np.testing.assert_array_equal(got[1], want[1])
+    with pytest.raises(ValueError):
+        _segments(strips, colors[:2])
+    # some agents invalid at some frames: the driven path skips their gaps
+    v = sample_view(traces["planner_1"], 0)
+    v.valid[0, 1, 2] = False
+    v.valid[0, :, 3] = False
+    for d in range(v.num_frames):
+        got = trajectory_segments(v, d)
+        want = _loop_trajectories(v, d)
+        for kind in ("plans", "motion", "driven"):
+            np.testing.assert_allclose(got[kind][0], want[kind][0], atol=1e-5)
+            np.testing.assert_array_equal(got[kind][1], want[kind][1])
+            assert got[kind][0].dtype == np.float32 and got[kind][1].dtype == np.uint8
+
+
+def test_frame_drawables(traces, wb_scenes):
+    vs = [sample_view(tr, 0) for tr in traces.values()]
+    offsets = setup_offsets(2, 300.0)
+    v = vs[0]
+    sel = v.agent_ids[1]
+    v.collision[0, 2, 2] = True
+    frames = frame_drawables(vs, offsets, 2, wb_scenes[0], 0, selected=sel)
+    assert len(frames) == 2
+    for k, (c, view) in enumerate(zip(frames, vs, strict=True)):
+        boxes = agent_boxes(view, 2)
+        assert c.ids == boxes["ids"]
+        np.testing.assert_allclose(c.centers[:, :2], boxes["centers"][:, :2] + offsets[k],
+                                   atol=1e-3)
+        assert c.rgb.dtype == np.uint8 and c.rgb.shape == (len(c.ids), 3)
+        assert (c.rgb[c.ids.index(sel)] == SELECTED_RGB).all()
+        assert set(c.labels) == {int(s) for s in boxes["slots"] if s < view.num_controlled}
+        text, pos = c.labels[0]
+        assert text.startswith(view.agent_ids[0])
+        np.testing.assert_allclose(pos, c.centers[0] + (0, 0, 1.5), atol=1e-5)
+        plans = trajectory_segments(view, 2)["plans"][0]
+        np.testing.assert_allclose(c.lines["plans"][0][:, :, :2], plans[:, :, :2]
+                                   + offsets[k].astype(np.float32), atol=1e-3)
+        assert c.lights[0].shape == c.lights[1].shape
+    j = frames[0].ids.index(v.agent_ids[2])
+    assert (frames[0].rgb[j] == COLLISION_RGB).all()
+
+
+def test_map_drawables_repeat_per_copy(wb_scenes):
+    sc = wb_scenes[0]
+    box = focus_box(sc, 0, 30)
+    offsets = setup_offsets(3, 500.0)
+    out = map_drawables(sc, box, offsets, {"centerlines": (1, 2, 3), "road_edges": (4, 5, 6)})
+    assert set(out) == {"centerlines", "road_edges"}
+    segs, cols = out["centerlines"]
+    n = len(segs) // 3
+    assert n > 0 and len(segs) == 3 * n and cols.shape == segs.shape
+    assert (cols == (1, 2, 3)).all()
+    for k in range(3):
+        np.testing.assert_allclose(segs[k * n: (k + 1) * n, :, :2] - segs[:n, :, :2],
+                                   np.broadcast_to(offsets[k], (n, 2, 2)), atol=1e-3)
+
+
+def test_table_and_series_take_views(traces):
+    vs = {n: sample_view(tr, 0) for n, tr in traces.items()}
+    assert comparison_table(vs) == comparison_table(traces)
+    a, b = comparison_series(vs), comparison_series(traces)
+    for key in a:
+        for n in traces:
+            np.testing.assert_array_equal(a[key][n], b[key][n])
 
 
 def test_log_colour_without_planner(traces):
