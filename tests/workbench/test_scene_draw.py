@@ -1,0 +1,109 @@
+"""The scene handles of a tab: made once, then updated in place (a real viser server on
+127.0.0.1; its scene API queues the messages a browser would get)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import viser
+
+from workbench.rerun_log import sample_view
+from workbench.scene_draw import MAP_STYLE, SceneDrawer, yaw_quaternions
+from workbench.views import focus_box, frame_drawables, map_drawables, setup_offsets
+
+
+@pytest.fixture()
+def server():
+    srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    yield srv
+    srv.stop()
+
+
+def _messages(srv: viser.ViserServer) -> list:
+    """The messages queued on the broadcast buffer so far, in order (viser 1.1 internals)."""
+    buf = srv._websock_server.get_message_buffer()
+    with buf.buffer_lock:
+        return [buf.message_from_id[i] for i in sorted(buf.message_from_id)]
+
+
+@pytest.fixture(scope="module")
+def views_and_scene(wb_trace, wb_scenes):
+    return [sample_view(wb_trace, 0), sample_view(wb_trace, 1)], wb_scenes[0]
+
+
+def test_yaw_quaternions():
+    q = yaw_quaternions(np.array([0.0, np.pi]))
+    np.testing.assert_allclose(q, [[1, 0, 0, 0], [0, 0, 0, 1]], atol=1e-6)
+    assert q.dtype == np.float32
+
+
+def test_redraws_reuse_every_handle(server, views_and_scene):
+    vs, scene = views_and_scene
+    clicks = []
+    d = SceneDrawer(server.scene, lambda k, ev: clicks.append(k))
+    offsets = setup_offsets(2, 400.0)
+    box = focus_box(scene, 0, 30)
+    colors = {kind: rgb for kind, (rgb, _w) in MAP_STYLE.items()}
+    d.draw_map(map_drawables(scene, box, offsets, colors), [("1: a", (0, 0, 0)),
+                                                            ("2: b", (400, 0, 0))])
+    d.draw_frame(frame_drawables(vs, offsets, 0, scene, 0))
+    handles = d.handles()
+    made = d.created
+    assert made == len(handles) and len(d.boxes) == 2 and d.labels
+    n0 = len(_messages(server))
+
+    for step in (1, 2, 3, 0):  # step changes: only updates, the same handle objects
+        frame = frame_drawables(vs, offsets, step, scene, 0, selected=vs[0].agent_ids[1])
+        d.draw_frame(frame)
+        assert d.created == made
+        assert [id(h) for h in d.handles()] == [id(h) for h in handles]
+        np.testing.assert_allclose(d.boxes[0].batched_positions, frame[0].centers, atol=1e-6)
+        np.testing.assert_array_equal(d.boxes[1].batched_colors, frame[1].rgb)
+        assert d.box_sets[1][0] == frame[1].ids
+        segs = frame[0].lines["plans"][0]
+        np.testing.assert_allclose(d.lines[(0, "plans")].points, segs, atol=1e-6)
+    new = _messages(server)[n0:]
+    kinds = {type(m).__name__ for m in new}
+    assert new and "RemoveSceneNodeMessage" not in kinds
+    assert not any(type(m).__name__.endswith(("MeshesMessage", "LineSegmentsMessage",
+                                              "LabelMessage", "PointCloudMessage"))
+                   for m in new), kinds  # no node was added again
+
+    # fewer agents in a copy (a deletion): the batched mesh keeps its handle, new count
+    frame = frame_drawables(vs, offsets, 0, scene, 0)
+    c = frame[0]
+    keep = slice(0, len(c.ids) - 2)
+    c.ids, c.centers, c.yaws = c.ids[keep], c.centers[keep], c.yaws[keep]
+    c.sizes, c.rgb = c.sizes[keep], c.rgb[keep]
+    d.draw_frame(frame)
+    assert d.created == made and d.boxes[0].batched_positions.shape == (len(c.ids), 3)
+    assert d.boxes[0].batched_wxyzs.shape == (len(c.ids), 4)
+    assert d.boxes[0].batched_colors.shape == (len(c.ids), 3)
+
+    # one copy instead of two: the second copy is hidden, not removed
+    d.draw_frame(frame[:1])
+    assert d.created == made and not d.boxes[1].visible and 1 not in d.box_sets
+    assert all(not h.visible for (k, _kind), h in d.lines.items() if k == 1)
+    assert all(not d.labels[key].visible for key in d.labels if key[0] == 1)
+    d.draw_map(map_drawables(scene, box, offsets[:1], colors), [("1: a", (0, 0, 0))])
+    assert not d.setup_labels[1].visible and d.setup_labels[0].visible
+    # and back to two: shown again with the same handles
+    d.draw_frame(frame_drawables(vs, offsets, 1, scene, 0))
+    assert d.boxes[1].visible and d.created == made
+    assert [id(h) for h in d.handles()] == [id(h) for h in handles]
+
+
+def test_empty_lines_hide_the_handle(server):
+    d = SceneDrawer(server.scene, lambda k, ev: None)
+    segs = np.zeros((2, 2, 3), np.float32)
+    segs[:, 1, 0] = 1.0
+    cols = np.full((2, 2, 3), 9, np.uint8)
+    d.draw_map({"centerlines": (segs, cols)}, [])
+    h, edges = d.map_lines["centerlines"], d.map_lines["road_edges"]
+    assert h.visible and not edges.visible  # nothing to show yet: made hidden
+    assert d.created == len(MAP_STYLE)
+    d.draw_map({}, [])
+    assert not h.visible and d.map_lines["centerlines"] is h
+    d.draw_map({"centerlines": (segs[:1], cols[:1]), "road_edges": (segs, cols)}, [])
+    assert h.visible and h.points.shape == (1, 2, 3) and d.map_lines["road_edges"] is edges
+    assert edges.visible and edges.points.shape == (2, 2, 3) and d.created == len(MAP_STYLE)
