@@ -10,12 +10,14 @@ import urllib.request
 from pathlib import Path
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
 from maple.errors import MapleInputError
 from maple.scene.io import load_scene, save_scene
 from tests.model.conftest import TINY_DATA, tiny_model
 from workbench.app import WorkbenchApp, is_loopback, list_files
+from workbench.edits import DeleteAgent, SetSize
 from workbench.session import LoadedModel
 
 ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts" / "workbench"
@@ -94,8 +96,21 @@ def browser():
         b.close()
 
 
+_CONTEXTS: list = []
+
+
+@pytest.fixture(autouse=True)
+def _close_pages():
+    """Pages opened by a test are closed after it (a page left open keeps rendering WebGL in
+    software, slowing the next tests on a small machine)."""
+    yield
+    while _CONTEXTS:
+        _CONTEXTS.pop().close()
+
+
 def open_page(browser, app, n: int):
     ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+    _CONTEXTS.append(ctx)
     page = ctx.new_page()
     page.goto(app.url)
     views = app.wait_for_clients(n, timeout=90)
@@ -274,3 +289,125 @@ def test_bad_recording_path_refused(app, models):
     with pytest.raises(MapleInputError, match="outside"):
         ClientView._recording_path(view, "../../etc/passwd.rrd")
     assert Session(models, app.first_scene).run()
+
+
+@pytest.mark.slow
+def test_redraws_reuse_handles_and_a_browser_click_picks(browser, app):
+    """An edit and a step change update the same scene handles and plots (none removed or
+    made again); the page still shows the scene (screenshots); a real click in Chromium on a
+    box selects its agent, also after a deletion changed the boxes' instance count."""
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    page, view = open_page(browser, app, 1)
+    wait_until(lambda: view.idle(), what="the first redraws")
+    d = view.drawer
+    with view.lock:
+        before = {id(h): h for h in d.handles()}
+        made, labels = d.created, set(d.labels)
+        plots = (view.plots.ttc, view.plots.reward, view.plots.created)
+    assert plots[0] is not None and plots[1] is not None
+    trace = view.traces["default"]
+    aid = trace.agent_ids[0][1]
+    i = view.session.scene.agents.ids.index(aid)
+    new_len = float(view.session.scene.agents.length[i]) + 2.5
+    n = view.draws
+    view.apply_edit(SetSize(aid, new_len, 2.7))  # the path of "Apply edits"
+    wait_until(lambda: view.draws > n and view.idle(), what="the edit's redraw")
+    page.screenshot(path=str(ARTIFACTS / "after-edit.png"))
+    view.step_slider.value = 3  # as the page's slider: its callback redraws the frame
+    with view.lock:
+        frame = view._frame(3)
+        now = {id(h): h for h in d.handles()}
+        assert set(before) <= set(now)  # every handle kept
+        assert d.created - made == len(set(d.labels) - labels)  # only new labels are made
+        assert (view.plots.ttc, view.plots.reward, view.plots.created) == plots
+        for k, c in enumerate(frame):
+            np.testing.assert_allclose(d.boxes[k].batched_positions, c.centers, atol=1e-5)
+            assert d.boxes[k].visible
+            j = c.ids.index(aid)
+            assert d.boxes[k].batched_scales[j, 0] == pytest.approx(new_len, abs=1e-4)
+        assert all(d.labels[(0, s)].visible for s in frame[0].labels)
+        plans = frame[1].lines["plans"][0]
+        np.testing.assert_allclose(d.lines[(1, "plans")].points, plans, atol=1e-5)
+    time.sleep(1.0)
+    page.screenshot(path=str(ARTIFACTS / "after-step.png"))
+
+    # a deletion: one box fewer in the same batched mesh; then a click from the browser
+    gone = next(a for a in trace.agent_ids[0][trace.num_controlled:] if a)
+    n = view.draws
+    view.apply_edit(DeleteAgent(gone))
+    wait_until(lambda: view.draws > n and view.idle(), what="the deletion's redraw")
+    view.step_slider.value = 0
+    with view.lock:
+        ids, centers, _, _ = view.box_sets[0]
+        assert gone not in ids and d.boxes[0].batched_positions.shape == (len(ids), 3)
+        target = trace.agent_ids[0][2]
+        x, y = (float(v) for v in centers[ids.index(target)])
+    assert view.selected is None  # no gizmo over the boxes
+    cam = view.client.camera
+    cam.position = (x, y - 0.05, 40.0)  # straight down onto the agent (look_at after)
+    cam.look_at = (x, y, 0.0)
+    wait_until(lambda: np.allclose(view.client.camera.position, (x, y - 0.05, 40.0), atol=0.2)
+               and np.allclose(view.client.camera.look_at, (x, y, 0.0), atol=0.2),
+               what="the browser's camera over the agent")
+    time.sleep(1.0)
+    bb = page.locator("canvas").first.bounding_box()
+    page.mouse.click(bb["x"] + bb["width"] / 2, bb["y"] + bb["height"] / 2)
+    wait_until(lambda: view.selected == target, what="the clicked agent's selection")
+    page.get_by_role("tab", name="Edit").click()
+    page.get_by_text(f"{target}").first.wait_for(timeout=30_000)
+    time.sleep(1.0)
+    page.screenshot(path=str(ARTIFACTS / "after-click.png"))
+    with view.lock:  # the selected agent's box turned yellow without a rerun
+        k = view.box_sets[0][0].index(target)
+        assert tuple(d.boxes[0].batched_colors[k]) == (255, 200, 0)
+
+
+@pytest.mark.slow
+def test_pipeline_computes_while_a_send_waits_and_draws_the_newest(browser, app):
+    """With the send thread held (the test holds the view's lock), the worker still computes
+    the next edits' rollouts; a computed redraw not sent yet is replaced by the newer one, so
+    after the release only the first and the newest states are drawn."""
+    page, view = open_page(browser, app, 1)
+    wait_until(lambda: view.idle(), what="the first redraws")
+    aid = view.traces["default"].agent_ids[0][1]
+    i = view.session.scene.agents.ids.index(aid)
+    base = float(view.session.scene.agents.length[i])
+    draws, lat, comp = view.draws, len(view.latencies_ms), view.computes
+    with view.lock:
+        view.apply_edit(SetSize(aid, base + 1.0, 2.0))  # A
+        wait_until(lambda: view.computes == comp + 1 and view.outbox is None,
+                   what="A computed and taken by the send thread")
+        t_b = time.perf_counter()
+        view.apply_edit(SetSize(aid, base + 2.0, 2.0))  # B: computed while A waits
+        wait_until(lambda: view.computes == comp + 2, what="B computed")
+        t_c = time.perf_counter()
+        view.apply_edit(SetSize(aid, base + 3.0, 2.0))  # C replaces B
+        wait_until(lambda: view.computes == comp + 3 and view.pending is None,
+                   what="C computed")
+        job = view.outbox
+        assert job is not None and view.draws == draws  # nothing sent meanwhile
+        assert job.scene.agents.length[i] == pytest.approx(base + 3.0)
+        assert t_b <= job.t_request <= t_c  # it serves B's request too
+    wait_until(lambda: len(view.latencies_ms) == lat + 2 and view.idle(),
+               what="A and C drawn")
+    time.sleep(0.5)
+    assert view.draws == draws + 2 and len(view.latencies_ms) == lat + 2
+    assert {"rollout_ms", "arrays_ms", "wait_ms", "send_ms", "draw_ms"} <= set(view.timing)
+    assert view.timing["wait_ms"] >= 0 and view.timing["send_ms"] > 0
+    with view.lock:
+        drawn = view.views["default"]
+        a = drawn.agent_ids.index(aid)
+        assert drawn.size[a, 0] == pytest.approx(base + 3.0, abs=1e-4)
+        k = view.box_sets[0][0].index(aid)
+        assert view.drawer.boxes[0].batched_scales[k, 0] == pytest.approx(base + 3.0, abs=1e-4)
+
+    # a burst without holding anything: the newest state ends up drawn
+    n0 = len(view.latencies_ms)
+    for k in range(6):
+        view.apply_edit(SetSize(aid, base + 0.5 * k, 2.0))
+    wait_until(lambda: view.idle() and view.views["default"].size[a, 0] == pytest.approx(
+        base + 2.5, abs=1e-4), what="the burst's last state drawn")
+    assert 1 <= len(view.latencies_ms) - n0 <= 6
+    page.get_by_role("tab", name="Compare").click()
+    page.get_by_text(f"edits: {len(view.session.history.edits)};").first.wait_for(
+        timeout=30_000)
