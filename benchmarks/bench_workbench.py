@@ -2,25 +2,35 @@
 scene (1 ego + 8 reactive + 32 background slots filled) with two setups side by side and the
 default model (``ModelConfig()``, untrained), with a real browser connected.
 
-    .venv/bin/python benchmarks/bench_workbench.py [--edits 40] [--threads N]
-        [--setups default,selector]
+    .venv/bin/python benchmarks/bench_workbench.py [--edits 40] [--steps 40] [--threads N]
+        [--setups default,selector] [--checkpoint model.json] [--freeze-page]
 
 Each edit goes through the same path as the page's "Apply edits" button
 (``ClientView.apply_edit``: the session applies and validates it, the worker reruns every
 setup, turns the traces into arrays and sends the scene handles, the table and the plots to
-the client). The latency is from the edit's call to the worker's flush. Also printed: the
-rollout alone (``run_setups``) over the same edits. Target (issue 5): p50 <= 100 ms, p95 <=
-250 ms on the 2-core machine. Needs Debian's chromium (``apt-get install chromium``).
+the client). The latency is from the edit's call to the flush of the redrawn state. Also
+printed: the rollout alone (``run_setups``) over the same edits, and the redraw of a rollout
+step change alone (the step slider: handle updates only, no rollout), each with the number of
+websocket messages queued for the client and the bytes that went out on its connection per
+redraw (counted on the server side). Target (issue 10): p50 <= 60 ms, p95 <= 120 ms on the
+2-core machine. Needs Debian's chromium (``apt-get install chromium``).
+
+The load average (``os.getloadavg``) is printed at the start and the end; the last line is one
+JSON object with the figures (``p50_ms``, ``p95_ms``, ``rollout_p50_ms``, ``draw_p50_ms``, ...).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import shutil
 import statistics
 import sys
 import tempfile
+import threading
 import time
+from typing import Any
 
 import numpy as np
 import torch
@@ -55,24 +65,69 @@ def dense_scene(cfg, slots: int = 41):
 
 
 def pct(xs: list[float], q: float) -> float:
-    return float(np.percentile(np.asarray(xs), q))
+    return float(np.percentile(np.asarray(xs), q)) if xs else float("nan")
+
+
+class WireCounter:
+    """Counts, on the server side, the messages queued for one client (its message buffer's
+    counter) and the bytes its websocket connection sends (its ``send`` wrapped). Reaches into
+    viser's internals (1.1); when they are not there, the counts stay None."""
+
+    def __init__(self, app: WorkbenchApp, client: Any):
+        self.bytes = 0
+        self.sends = 0
+        self._lock = threading.Lock()
+        self.buffer = None
+        self.ok = False
+        try:
+            self.buffer = client._websock_connection.get_message_buffer()
+            conn = app.server._websock_server._live_connections[client.client_id]
+        except (AttributeError, KeyError):
+            return
+        send = conn.send
+
+        async def counting_send(message: Any, *a: Any, **k: Any) -> Any:
+            with self._lock:
+                self.bytes += len(message)
+                self.sends += 1
+            return await send(message, *a, **k)
+
+        conn.send = counting_send
+        self.ok = True
+
+    def snapshot(self) -> tuple[int, int, int]:
+        """(messages queued so far, websocket sends so far, bytes sent so far)."""
+        with self._lock:
+            return (self.buffer.message_counter if self.buffer is not None else 0,
+                    self.sends, self.bytes)
+
+
+def load() -> list[float]:
+    return [round(x, 2) for x in os.getloadavg()]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--edits", type=int, default=40)
+    ap.add_argument("--steps", type=int, default=40,
+                    help="step-slider redraws measured alone (0: none)")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's)")
     ap.add_argument("--setups", default="default,selector",
                     help="comma-separated: default, selector, planner=K, scorer, expert")
     ap.add_argument("--checkpoint", default=None,
                     help="a trained model (model.json) instead of the default ModelConfig()")
     ap.add_argument("--viewport", default="1400x900", help="browser window WxH")
+    ap.add_argument("--pace", type=float, default=0.25,
+                    help="seconds between a redraw and the next edit (a user's pace)")
     ap.add_argument("--freeze-page", action="store_true",
                     help="after loading, freeze the page (Chrome's lifecycle state 'frozen': it "
                          "stays connected, its messages queue, it stops rendering): the "
                          "server-side cost without a software-rendering browser sharing the "
                          "two cores")
+    ap.add_argument("--label", default="", help="a name for this run in the JSON line")
     args = ap.parse_args()
+    load_start = load()
+    print(f"load average at start: {load_start}", flush=True)
     if args.threads:
         torch.set_num_threads(args.threads)
     exe = shutil.which("chromium")
@@ -94,6 +149,8 @@ def main() -> None:
                        scene=scene, port=0)
     from playwright.sync_api import sync_playwright
 
+    wire: dict[str, list[float]] = {"edit_msgs": [], "edit_bytes": [], "step_msgs": [],
+                                    "step_bytes": [], "step_ms": []}
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=exe, headless=True, args=[
             "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
@@ -104,6 +161,7 @@ def main() -> None:
         page = ctx.new_page()
         page.goto(app.url)
         view = app.wait_for_clients(1, timeout=120)[0]
+        counter = WireCounter(app, view.client)
         cdp = ctx.new_cdp_session(page) if args.freeze_page else None
         view.session.set_setups(setups)
         view.session.set_t(t)
@@ -120,38 +178,83 @@ def main() -> None:
         for k in range(3):
             view.apply_edit(SetSize(aid, base_len + 0.1 * (k + 1), 2.0))
             time.sleep(0.5)
-        lat, roll, parts = [], [], {"apply_ms": [], "rollout_ms": [], "draw_ms": []}
+        lat, roll = [], []
+        parts: dict[str, list[float]] = {"apply_ms": []}
         for k in range(args.edits):
             n0 = len(view.latencies_ms)
+            c0 = counter.snapshot()
             t0 = time.perf_counter()
             view.apply_edit(SetSize(aid, base_len + 0.05 * (k % 7), 1.9 + 0.02 * (k % 5)))
             parts["apply_ms"].append(1000 * (time.perf_counter() - t0))
             with view.rerun_done:  # block (no polling: a polling thread holds the GIL)
                 view.rerun_done.wait_for(lambda n=n0: len(view.latencies_ms) > n, timeout=60)
             lat.append(1000 * (time.perf_counter() - t0))
-            for key in ("rollout_ms", "draw_ms"):
-                parts[key].append(view.timing[key])
-            time.sleep(0.25)  # a user's pace: the next edit after the redraw
+            for key, val in view.timing.items():
+                parts.setdefault(key, []).append(val)
+            time.sleep(args.pace)  # a user's pace: the next edit after the redraw
+            c1 = counter.snapshot()  # the redraw's messages have gone out by now
+            wire["edit_msgs"].append(c1[0] - c0[0])
+            wire["edit_bytes"].append(c1[2] - c0[2])
+        # the step slider alone: handle updates, no rollout (set as the page's slider would)
+        frames = int(view.step_slider.max) + 1
+        for k in range(args.steps):
+            c0 = counter.snapshot()
+            t0 = time.perf_counter()
+            view.step_slider.value = (k + 1) % frames  # runs its callback (draw_frame) here
+            view.client.flush()
+            wire["step_ms"].append(1000 * (time.perf_counter() - t0))
+            time.sleep(min(args.pace, 0.15))
+            c1 = counter.snapshot()
+            wire["step_msgs"].append(c1[0] - c0[0])
+            wire["step_bytes"].append(c1[2] - c0[2])
         for _ in range(min(args.edits, 20)):
             t0 = time.perf_counter()
             run_setups(view.session.scene, view.session.t, setups, app.models)
             roll.append(1000 * (time.perf_counter() - t0))
-            time.sleep(0.25)  # the same pace as the edits
+            time.sleep(args.pace)  # the same pace as the edits
         if cdp is not None:
             cdp.send("Page.setWebLifecycleState", {"state": "active"})
         browser.close()
     app.stop()
+    load_end = load()
     print(f"model {lm.name} ({lm.source}); scene {scene.meta.scene_id} with "
           f"{scene.agents.num_agents} agents, {n_slots} "
           f"slots in the window; setups {[s.name for s in setups]}; torch threads "
           f"{torch.get_num_threads()}; {args.edits} edits; page "
           f"{'frozen' if args.freeze_page else 'rendering'} ({args.viewport})")
     print(f"edit -> redrawn rollout: p50 {pct(lat, 50):.1f} ms, p95 {pct(lat, 95):.1f} ms, "
-          f"max {max(lat):.1f} ms (targets 100 / 250 ms)")
+          f"max {max(lat):.1f} ms (targets 60 / 120 ms)")
     print("parts (p50): " + ", ".join(f"{k} {statistics.median(v):.1f}" for k, v in
                                       parts.items()))
-    print(f"rollouts alone (run_setups): p50 {statistics.median(roll):.1f} ms, p95 "
-          f"{pct(roll, 95):.1f} ms")
+    print(f"rollouts alone (run_setups): p50 {pct(roll, 50):.1f} ms, p95 {pct(roll, 95):.1f} ms")
+    if counter.ok:
+        print(f"per edit redraw: {statistics.median(wire['edit_msgs']):.0f} messages, "
+              f"{statistics.median(wire['edit_bytes']) / 1024:.1f} KiB (p50)")
+    if wire["step_ms"]:
+        print(f"step change alone: p50 {pct(wire['step_ms'], 50):.1f} ms, p95 "
+              f"{pct(wire['step_ms'], 95):.1f} ms"
+              + (f", {statistics.median(wire['step_msgs']):.0f} messages, "
+                 f"{statistics.median(wire['step_bytes']) / 1024:.1f} KiB (p50)"
+                 if counter.ok else ""))
+    print(f"load average at end: {load_end}")
+    med = {k: round(statistics.median(v), 2) for k, v in parts.items()}
+    out = {"label": args.label, "p50_ms": round(pct(lat, 50), 2),
+           "p95_ms": round(pct(lat, 95), 2), "max_ms": round(max(lat), 2),
+           "rollout_p50_ms": med.get("rollout_ms"), "draw_p50_ms": med.get("draw_ms"),
+           "parts_p50_ms": med, "rollout_alone_p50_ms": round(pct(roll, 50), 2),
+           "step_p50_ms": round(pct(wire["step_ms"], 50), 2),
+           "step_p95_ms": round(pct(wire["step_ms"], 95), 2),
+           "edit_msgs_p50": statistics.median(wire["edit_msgs"]) if counter.ok else None,
+           "edit_kib_p50": (round(statistics.median(wire["edit_bytes"]) / 1024, 2)
+                            if counter.ok else None),
+           "step_msgs_p50": (statistics.median(wire["step_msgs"])
+                             if counter.ok and wire["step_msgs"] else None),
+           "step_kib_p50": (round(statistics.median(wire["step_bytes"]) / 1024, 2)
+                            if counter.ok and wire["step_bytes"] else None),
+           "loadavg_start": load_start, "loadavg_end": load_end,
+           "threads": torch.get_num_threads(), "setups": [s.name for s in setups],
+           "slots": n_slots, "edits": args.edits, "frozen": bool(args.freeze_page)}
+    print(json.dumps(out))
 
 
 if __name__ == "__main__":
