@@ -102,6 +102,29 @@ class WireCounter:
                     self.sends, self.bytes)
 
 
+def settle(view: Any, timeout: float = 120.0) -> None:
+    """Wait until no redraw is requested or in flight (before each measured edit: under load
+    a redraw still running would end the next measured wait early). Uses the view's
+    ``idle()`` where it has one; else (the base commit's view) waits until no request is
+    pending and the drawn traces are the session's current ones (its cache), then 0.2 s for
+    the flush."""
+    deadline = time.monotonic() + timeout
+    if hasattr(view, "idle"):
+        while not view.idle() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        return
+    ses = view.session
+
+    def drawn() -> bool:
+        with ses.lock:
+            cache = ses._cache
+            return cache is not None and cache[0] == ses.version and cache[1] is view.traces
+
+    while time.monotonic() < deadline and (view.pending is not None or not drawn()):
+        time.sleep(0.02)
+    time.sleep(0.2)
+
+
 def load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
@@ -125,6 +148,7 @@ def main() -> None:
                          "server-side cost without a software-rendering browser sharing the "
                          "two cores")
     ap.add_argument("--label", default="", help="a name for this run in the JSON line")
+    ap.add_argument("--verbose", action="store_true", help="print every edit's figures")
     args = ap.parse_args()
     load_start = load()
     print(f"load average at start: {load_start}", flush=True)
@@ -178,9 +202,11 @@ def main() -> None:
         for k in range(3):
             view.apply_edit(SetSize(aid, base_len + 0.1 * (k + 1), 2.0))
             time.sleep(0.5)
+        settle(view)
         lat, roll = [], []
         parts: dict[str, list[float]] = {"apply_ms": []}
         for k in range(args.edits):
+            settle(view)  # nothing in flight
             n0 = len(view.latencies_ms)
             c0 = counter.snapshot()
             t0 = time.perf_counter()
@@ -191,11 +217,15 @@ def main() -> None:
             lat.append(1000 * (time.perf_counter() - t0))
             for key, val in view.timing.items():
                 parts.setdefault(key, []).append(val)
+            if args.verbose:
+                print(f"edit {k}: {lat[-1]:.1f} ms; " + ", ".join(
+                    f"{key} {val:.1f}" for key, val in view.timing.items()), flush=True)
             time.sleep(args.pace)  # a user's pace: the next edit after the redraw
             c1 = counter.snapshot()  # the redraw's messages have gone out by now
             wire["edit_msgs"].append(c1[0] - c0[0])
             wire["edit_bytes"].append(c1[2] - c0[2])
         # the step slider alone: handle updates, no rollout (set as the page's slider would)
+        settle(view)
         frames = int(view.step_slider.max) + 1
         for k in range(args.steps):
             c0 = counter.snapshot()

@@ -52,12 +52,15 @@ class EditActions:
     # -- actions (GUI callbacks) -----------------------------------------------------------
 
     def _changed(self, camera: bool = False) -> None:
+        """After a change of the state: request the rerun first (its rollout starts while the
+        widgets follow), then the scene widgets (and the camera) as one batch."""
         with self.lock:
             self.replay = None
-        self._sync_scene_widgets()
-        if camera:
-            self._set_camera()
         self.request()
+        with self.client.atomic():
+            self._sync_scene_widgets()
+            if camera:
+                self._set_camera()
 
     def load_file(self) -> None:
         name = self.scene_file.value
@@ -90,8 +93,9 @@ class EditActions:
     def apply_edit(self, edit: E.Edit) -> None:
         """Apply one edit (raises :class:`MapleInputError`: nothing changes) and rerun."""
         self.session.apply(edit)
-        self.info(f"applied {type(edit).__name__} to `{getattr(edit, 'agent_id', None)}`")
-        self._changed()
+        with self.client.atomic():
+            self._changed()
+            self.info(f"applied {type(edit).__name__} to `{getattr(edit, 'agent_id', None)}`")
 
     def apply_edits(self, edit_list: list[E.Edit]) -> None:
         """Several edits as one step: all or none (the applied ones are undone on an error)."""
@@ -106,8 +110,9 @@ class EditActions:
             raise
         if edit_list:
             names = ", ".join(type(e).__name__ for e in edit_list)
-            self.info(f"applied {names} to `{self.selected}`")
-            self._changed()
+            with self.client.atomic():
+                self._changed()
+                self.info(f"applied {names} to `{self.selected}`")
         else:
             self.info("nothing changed")
 

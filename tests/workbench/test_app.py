@@ -110,6 +110,7 @@ def _close_pages():
 
 def open_page(browser, app, n: int):
     ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+    ctx.set_default_timeout(90_000)  # a page rendering WebGL in software on a loaded machine
     _CONTEXTS.append(ctx)
     page = ctx.new_page()
     page.goto(app.url)
