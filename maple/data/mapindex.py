@@ -18,7 +18,7 @@ the scene's world frame; samples transform into their ego frame.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -97,6 +97,14 @@ def project_point(pts: np.ndarray, q: np.ndarray, cum: np.ndarray | None = None
     i = int(np.argmin(d))
     cum = arclength(pts) if cum is None else cum
     return float(cum[i] + u[i] * math.sqrt(den[i])), float(d[i])
+
+
+def light_state_table(m: SceneMap, num_steps: int) -> np.ndarray:
+    """``(L, S)`` int64 :class:`~maple.scene.types.LightState` of every traffic light of ``m``
+    per step (``(0, num_steps)`` without lights)."""
+    if not m.traffic_lights:
+        return np.zeros((0, num_steps), np.int64)
+    return np.stack([tl.states for tl in m.traffic_lights]).astype(np.int64)
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
@@ -200,8 +208,7 @@ class MapIndex:
                 j = lane_pos[lid]
                 if np.isnan(lane_sign_s[j]):
                     lane_sign_s[j] = project_point(m.lanes[j].centerline, ss.position)[0]
-        light_states = (np.stack([tl.states for tl in m.traffic_lights]).astype(np.int64)
-                        if m.traffic_lights else np.zeros((0, S), np.int64))
+        light_states = light_state_table(m, S)
 
         edges = [split_polyline(e, config.segment_length, P)[0] for e in m.road_edges
                  if len(e) >= 2]
@@ -233,6 +240,15 @@ class MapIndex:
             match_distance=config.lane_match_distance,
             match_heading=config.lane_match_heading,
         )
+
+    def with_lights(self, m: SceneMap, num_steps: int) -> MapIndex:
+        """This index with the light states of ``m`` (a map with this index's geometry, lanes
+        and lights, e.g. a cut or padded copy of a scene): everything else is shared, not
+        copied."""
+        if len(m.traffic_lights) != len(self.light_states):
+            raise ValueError(f"map has {len(m.traffic_lights)} traffic lights, the index "
+                             f"{len(self.light_states)}")
+        return replace(self, light_states=light_state_table(m, num_steps))
 
     def locate(self, xy: np.ndarray, yaw: np.ndarray, check_heading: np.ndarray,
                k: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -229,9 +229,29 @@ def _check(ok: bool, message: str) -> None:
 
 @dataclass
 class SceneCache:
+    """What a scene's samples share: the map index, the static raster (None until a config
+    renders rasters) and the cumulative arc length of ``scene.route``."""
+
     index: MapIndex
     static: StaticRaster | None
     route_cum: np.ndarray  # cumulative arc length of scene.route
+
+    @staticmethod
+    def build(scene: Scene, config: SampleConfig, raster: bool | None = None) -> SceneCache:
+        """A new (uncached) entry for ``scene``; with ``raster`` (default
+        ``config.render_raster``) the static raster too."""
+        want_raster = config.render_raster if raster is None else raster
+        return SceneCache(MapIndex.build(scene.map, config, scene.num_steps),
+                          StaticRaster.build(scene, config) if want_raster else None,
+                          arclength(scene.route))
+
+    def for_scene(self, scene: Scene) -> SceneCache:
+        """This entry for another scene with the same map geometry, traffic-light placement
+        and route but its own steps (a cut or padded copy, e.g. the closed-loop policy's
+        input at each replan): the map index takes ``scene``'s light states, the rest is
+        shared. Equal to building an entry for ``scene`` from scratch."""
+        return SceneCache(self.index.with_lights(scene.map, scene.num_steps), self.static,
+                          self.route_cum)
 
 
 _CACHE: dict[tuple, tuple[weakref.ref, SceneCache]] = {}
@@ -253,8 +273,7 @@ def scene_cache(scene: Scene, config: SampleConfig, raster: bool | None = None) 
     else:
         if len(_CACHE) >= _CACHE_MAX:
             _CACHE.pop(next(iter(_CACHE)))
-        entry = SceneCache(MapIndex.build(scene.map, config, scene.num_steps), None,
-                           arclength(scene.route))
+        entry = SceneCache.build(scene, config, raster=False)
         _CACHE[key] = (weakref.ref(scene), entry)
     if want_raster and entry.static is None:
         entry.static = StaticRaster.build(scene, config)
@@ -349,12 +368,15 @@ def _logged_routes(scene: Scene, agents: np.ndarray, t: int, end: int, config: S
 
 
 def make_sample(scene: Scene, t: int, config: SampleConfig,
-                rng: np.random.Generator | None = None, stride: int | None = None) -> Sample:
+                rng: np.random.Generator | None = None, stride: int | None = None,
+                cache: SceneCache | None = None) -> Sample:
     """The window of ``scene`` at step ``t`` (see the module docstring).
 
     ``stride`` overrides ``config.stride`` (a dataset drawing among ``rates_hz`` passes it).
     ``rng`` draws the track-query noise (``noise_*`` fields); without it the sample has no
-    noise and is deterministic. Raises :class:`MapleInputError` when the window does not fit.
+    noise and is deterministic. ``cache``: the scene's :class:`SceneCache` under ``config``
+    when the caller holds it (e.g. :meth:`SceneCache.for_scene` of a scene it was cut from);
+    default :func:`scene_cache`. Raises :class:`MapleInputError` when the window does not fit.
     """
     s = config.stride if stride is None else int(stride)
     if s < 1:
@@ -375,7 +397,11 @@ def make_sample(scene: Scene, t: int, config: SampleConfig,
         raise MapleInputError(f"t={t}: the ego is not valid throughout steps "
                               f"{t - before}..{t + after}", source=scene.meta.scene_id, field="t")
 
-    cache = scene_cache(scene, config)
+    if cache is None:
+        cache = scene_cache(scene, config)
+    elif config.render_raster and cache.static is None:
+        raise ValueError("make_sample: the cache has no static raster but the config renders "
+                         "rasters")
     ag = scene.agents
     ws = config.waypoint_stride(s)
     H, R, W, A = config.history_frames, config.rollout_frames, config.waypoints, config.num_agents

@@ -40,7 +40,7 @@ import torch
 
 from maple.data.config import SampleConfig
 from maple.data.dataset import collate
-from maple.data.samples import Sample, make_sample
+from maple.data.samples import Sample, SceneCache, make_sample
 from maple.data.tokens import IGNORE_INDEX
 from maple.eval.sim import Observation, from_ego_frame
 from maple.rollout import EgoMode, rollout
@@ -158,6 +158,7 @@ class MaplePolicy:
         self.ego_mode: EgoMode = ego_mode
         self.last_plan: np.ndarray | None = None
         self.last_plan_world: np.ndarray | None = None
+        self._route: tuple[Scene, SceneCache] | None = None
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, *, device: str | torch.device = "cpu",
@@ -175,12 +176,26 @@ class MaplePolicy:
 
     # ---- Policy protocol -------------------------------------------------------------------
     def reset(self, scene: Scene) -> None:
+        """A new route on ``scene``: builds its map index and static raster (once per route;
+        every replan's input scene shares them, :meth:`route_cache`)."""
         self.last_plan = None
         self.last_plan_world = None
+        self._route = None
+        self.route_cache(scene)
+
+    def route_cache(self, scene: Scene) -> SceneCache:
+        """The :class:`~maple.data.samples.SceneCache` of the route ``scene`` under the
+        policy's sample config, built at the first call for that scene (by identity) and kept
+        until another scene is asked for. Only the map, the traffic-light placement and the
+        route are read from it: the logged future never reaches an input sample, whose light
+        states come from its own (cut, padded) scene (:meth:`SceneCache.for_scene`)."""
+        if self._route is None or self._route[0] is not scene:
+            self._route = (scene, SceneCache.build(scene, self.config))
+        return self._route[1]
 
     def plan(self, obs: Observation) -> np.ndarray:
         """``(obs.num_waypoints, 2)`` ego-frame waypoints ``obs.waypoint_dt`` apart."""
-        own = self.plan_scene(obs.to_scene())
+        own = self.plan_scene(obs.to_scene(), route=obs.scene)
         pose = obs.ego_pose
         self.last_plan = own
         self.last_plan_world = np.concatenate([pose[None, :2], from_ego_frame(own, pose)], 0)
@@ -190,20 +205,26 @@ class MaplePolicy:
     def open_loop_plan(self, scene: Scene, t: int) -> np.ndarray:
         """The ego plan (W_m, 2) at step ``t`` of a logged scene, in the ego frame at ``t`` at
         the model's spacing (``model_waypoint_dt``); built from steps ``0..t`` only."""
-        return self.plan_scene(scene_until(scene, t))
+        return self.plan_scene(scene_until(scene, t), route=scene)
 
-    def sample_at_end(self, known: Scene) -> Sample:
-        """The model's input sample at the last step of ``known`` (padded, future masked)."""
+    def sample_at_end(self, known: Scene, route: Scene | None = None) -> Sample:
+        """The model's input sample at the last step of ``known`` (padded, future masked).
+
+        ``route``: the scene ``known`` was cut from (same map and route); its map index and
+        static raster are reused (:meth:`route_cache`) instead of being built for the padded
+        scene. The sample is the same either way."""
         padded, t, front = input_scene(known, self.config)
-        sample = mask_future(make_sample(padded, t, self.config))
+        cache = None if route is None else self.route_cache(route).for_scene(padded)
+        sample = mask_future(make_sample(padded, t, self.config, cache=cache))
         sample.t = t - front
         sample.history_steps = sample.history_steps - front
         sample.rollout_steps = sample.rollout_steps - front
         return sample
 
-    def plan_scene(self, known: Scene) -> np.ndarray:
-        """The model's ego plan (W_m, 2) at the last step of ``known``, ego frame there."""
-        batch = collate([self.sample_at_end(known)])
+    def plan_scene(self, known: Scene, route: Scene | None = None) -> np.ndarray:
+        """The model's ego plan (W_m, 2) at the last step of ``known``, ego frame there
+        (``route``: as :meth:`sample_at_end`)."""
+        batch = collate([self.sample_at_end(known, route)])
         device = next(self.model.parameters()).device
         with torch.inference_mode():
             trace = rollout(self.model, batch.to(device), horizon=0, policy="greedy",

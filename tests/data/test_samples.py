@@ -234,3 +234,62 @@ def test_bad_inputs_raise():
         make_sample(sc, 20, CFG)
     with pytest.raises(MapleInputError, match="stride"):
         make_sample(tiny_scene(), 20, CFG, stride=0)
+
+
+def _assert_same_index(a, b):
+    import dataclasses
+
+    for f in dataclasses.fields(a):
+        va, vb = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(va, np.ndarray):
+            np.testing.assert_array_equal(va, vb, err_msg=f.name)
+            assert va.dtype == vb.dtype, f.name
+        elif f.name == "tree":
+            np.testing.assert_array_equal(va.data, vb.data)
+        else:
+            assert va == vb, f.name
+
+
+def test_scene_cache_for_a_cut_scene_equals_a_fresh_build():
+    """``SceneCache.for_scene`` of a cut and padded copy (other steps and light states, same
+    map: the closed-loop policy's input) equals the entry built from scratch for it, and so
+    do its samples; the base scene's later light states do not reach it."""
+    from maple.data.samples import SceneCache
+    from maple.eval.policies import input_scene, scene_until
+
+    cfg = SampleConfig()
+    scene = tiny_scene()
+    tl = scene.map.traffic_lights[0]
+    tl.states[50:] = 3 - tl.states[50:]  # the light changes at step 50
+    base = SceneCache.build(scene, cfg)
+    assert base.static is not None
+    for t in (5, 30, 70):
+        padded, tp, _ = input_scene(scene_until(scene, t), cfg)
+        derived, fresh = base.for_scene(padded), SceneCache.build(padded, cfg)
+        _assert_same_index(derived.index, fresh.index)
+        assert derived.index.seg_points is base.index.seg_points  # shared, not copied
+        assert derived.static is base.static
+        np.testing.assert_array_equal(derived.static.bits, fresh.static.bits)
+        np.testing.assert_array_equal(derived.route_cum, fresh.route_cum)
+        held = padded.map.traffic_lights[0].states
+        np.testing.assert_array_equal(derived.index.light_states[0], held)
+        if t < 50:  # what the base scene would have said after step 50
+            assert (held[tp:] == tl.states[t]).all() and tl.states[t] != tl.states[60]
+        a = make_sample(padded, tp, cfg, cache=derived)
+        b = make_sample(padded, tp, cfg, cache=fresh)
+        for name in ("map_light", "ts", "ms", "raster", "map_points", "edge_points",
+                     "det_boxes", "ref_route"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+def test_scene_cache_rejects_a_map_with_other_lights():
+    from maple.data.samples import SceneCache
+
+    scene = tiny_scene()
+    base = SceneCache.build(scene, CFG)
+    assert base.static is None  # CFG renders no rasters
+    m = type(scene.map)(**{**scene.map.__dict__, "traffic_lights": []})
+    with pytest.raises(ValueError, match="traffic lights"):
+        base.for_scene(scene.replace(map=m))
+    with pytest.raises(ValueError, match="static raster"):
+        make_sample(scene, 30, SampleConfig(), cache=base)

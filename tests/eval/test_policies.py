@@ -6,7 +6,9 @@ import dataclasses
 
 import numpy as np
 import pytest
+import torch
 
+from maple.data.dataset import collate
 from maple.eval.policies import MaplePolicy, resample_plan, scene_until
 from maple.eval.sim import Observation, Policy, SimResult, run_route
 from maple.scene.generator import generate_scene
@@ -152,3 +154,86 @@ def test_from_checkpoint(tmp_path, scene):
 def test_rejects_an_unknown_ego_mode():
     with pytest.raises(ValueError, match="ego_mode"):
         MaplePolicy(tiny_model(), TINY_DATA, ego_mode="oracle")  # type: ignore[arg-type]
+
+
+# --------------------------------------------------------------------------------------------
+# The per-route map cache: the same inputs and the same closed loop as building every replan's
+# map index and static raster from scratch.
+
+
+class Recorder:
+    """A policy that drives with ``inner`` and keeps every observation it was given."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.seen = inner, []
+
+    def reset(self, scene: Scene) -> None:
+        self.inner.reset(scene)
+
+    def plan(self, obs: Observation) -> np.ndarray:
+        self.seen.append(obs)
+        return self.inner.plan(obs)
+
+
+class UncachedMaplePolicy(MaplePolicy):
+    """MaplePolicy as it was before the per-route cache: every replan's input sample builds
+    its own map index and static raster for the padded scene."""
+
+    def plan(self, obs: Observation) -> np.ndarray:
+        own = self.plan_scene(obs.to_scene())
+        return resample_plan(own, self.model_waypoint_dt, obs.waypoint_dt, obs.num_waypoints)
+
+
+def assert_same_batch(a, b) -> None:
+    for f in dataclasses.fields(a):
+        va, vb = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(va, torch.Tensor):
+            assert va.dtype == vb.dtype and va.shape == vb.shape, f.name
+            assert torch.equal(va, vb), f.name
+        else:
+            assert va == vb, f.name
+
+
+@pytest.fixture(scope="module")
+def junction() -> Scene:
+    """A signalised junction whose lights switch between green and red every 4 steps (so a
+    light state taken from the wrong step shows in the samples)."""
+    scene = generate_scene("SignalizedJunctionLeftTurn", 4)
+    k = np.arange(scene.num_steps)
+    flip = np.where((k // 4) % 2 == 0, 3, 1).astype(np.int8)  # LightState GREEN / RED
+    lights = [dataclasses.replace(tl, states=flip.astype(tl.states.dtype))
+              for tl in scene.map.traffic_lights]
+    assert lights
+    return scene.replace(map=dataclasses.replace(scene.map, traffic_lights=lights))
+
+
+def test_cached_replans_build_the_same_batches(policy, junction):
+    rec = Recorder(policy)
+    run_route(junction, rec, max_steps=120)
+    picks = [rec.seen[i] for i in (0, 1, 3, len(rec.seen) // 2, len(rec.seen) - 1)]
+    assert picks[0].step < TINY_DATA.span()[0] < picks[-1].step  # padded and unpadded history
+    lights = np.stack([o.light_states for o in rec.seen])
+    assert (lights != lights[:1]).any()  # the lights change during the run
+    assert TINY_DATA.render_raster
+    for obs in picks:
+        known = obs.to_scene()
+        new = collate([policy.sample_at_end(known, route=obs.scene)])
+        old = collate([policy.sample_at_end(known)])  # index and raster built for this scene
+        assert_same_batch(new, old)
+    # the route's entry is built once: every replan reused the one made at reset
+    entry = policy.route_cache(junction)
+    policy.plan(picks[2])
+    assert policy.route_cache(junction) is entry
+
+
+def test_cached_policy_drives_exactly_like_the_uncached_one(junction):
+    model = tiny_model().eval()
+    new = run_route(junction, MaplePolicy(model, TINY_DATA), max_steps=80)
+    old = run_route(junction, UncachedMaplePolicy(model, TINY_DATA), max_steps=80)
+    for f in dataclasses.fields(new):
+        va, vb = getattr(new, f.name), getattr(old, f.name)
+        if isinstance(va, np.ndarray):
+            np.testing.assert_array_equal(va, vb, err_msg=f.name)
+        else:
+            assert va == vb, f.name
+    assert np.ptp(new.x) > 1.0  # it drove somewhere
