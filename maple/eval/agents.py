@@ -1,0 +1,148 @@
+"""Other agents of the closed-loop simulator: replay, or their logged paths driven with IDM
+braking for whatever is ahead (``"reactive"``, the simulated ego included)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from maple.eval.polyline import dedup
+from maple.eval.simconfig import REPLAYED, AgentMode, SimConfig
+from maple.scene.paths import arc_length, resample
+from maple.scene.types import DT, Scene
+
+
+@dataclass
+class AgentPaths:
+    """Logged paths of all agents, arc-length parametrised and padded: ``pts`` (A, P, 2) at
+    about 1 m spacing, ``cum`` (A, P) arc length, ``heading`` (A, P); ``s_log``, ``v_log``,
+    ``a_log`` (A, S) logged arc length / its rate / its acceleration per step (extrapolated
+    past the last valid step at the final speed); ``first`` / ``last`` (A,) valid span;
+    ``reactive`` (A,) which agents the IDM drives; ``yaw_cum`` / ``yaw`` per agent (lists) the
+    logged yaw by arc length."""
+
+    pts: np.ndarray
+    cum: np.ndarray
+    heading: np.ndarray
+    s_log: np.ndarray
+    v_log: np.ndarray
+    a_log: np.ndarray
+    first: np.ndarray
+    last: np.ndarray
+    reactive: np.ndarray
+    yaw_cum: list
+    yaw: list
+
+    @staticmethod
+    def build(scene: Scene, mode: AgentMode) -> AgentPaths:
+        ag = scene.agents
+        A, S = ag.num_agents, ag.num_steps
+        paths, yc, yw = [], [], []
+        s_log, first, last = np.zeros((A, S)), np.zeros(A, int), np.full(A, -1)
+        for i in range(A):
+            idx = np.flatnonzero(ag.valid[i])
+            if len(idx) == 0:
+                paths.append(np.zeros((2, 2)) + [[0, 0], [1e-3, 0]])
+                yc.append(np.zeros(1))
+                yw.append(np.zeros(1))
+                continue
+            first[i], last[i] = idx[0], idx[-1]
+            raw = ag.states[i, idx, :2]
+            c = arc_length(raw)
+            s_log[i] = np.interp(np.arange(S), idx, c)
+            yc.append(c)
+            yw.append(np.unwrap(ag.states[i, idx, 2]))
+            p = dedup(raw)
+            paths.append(resample(p, 1.0) if arc_length(p)[-1] > 1.0 else p)
+        P = max(len(p) for p in paths)
+        pts = np.stack([np.concatenate([p, np.repeat(p[-1:], P - len(p), 0)]) for p in paths])
+        cum = np.stack([np.concatenate([arc_length(p), np.full(P - len(p), arc_length(p)[-1])])
+                        for p in paths])
+        d = np.diff(pts, axis=1)
+        heading = np.arctan2(d[..., 1], d[..., 0])
+        heading = np.concatenate([heading, heading[:, -1:]], 1)
+        v_log = np.gradient(s_log, DT, axis=1) if S > 1 else np.zeros((A, S))
+        for i in range(A):  # keep the final speed past the last valid step
+            if 0 <= last[i] < S - 1:
+                v_end = v_log[i, max(last[i] - 1, 0)]
+                v_log[i, last[i] + 1:] = v_end
+                s_log[i, last[i] + 1:] = s_log[i, last[i]] + v_end * DT * np.arange(
+                    1, S - last[i])
+        a_log = np.gradient(v_log, DT, axis=1) if S > 1 else np.zeros((A, S))
+        reactive = np.zeros(A, bool)
+        if mode == "reactive":
+            reactive = ~np.isin(ag.types, REPLAYED)
+            reactive[scene.ego_index] = False
+        return AgentPaths(pts, cum, heading, s_log, v_log, a_log, first, last, reactive, yc, yw)
+
+    def pose(self, i: int, s: float) -> tuple[float, float, float]:
+        cum = self.cum[i]
+        x, y = np.interp(s, cum, self.pts[i, :, 0]), np.interp(s, cum, self.pts[i, :, 1])
+        yaw = float(np.interp(s, self.yaw_cum[i], self.yaw[i]))
+        return float(x), float(y), (yaw + np.pi) % (2 * np.pi) - np.pi
+
+
+def _idm_interaction(v, v_lead, gap, cfg: SimConfig):
+    """IDM interaction acceleration ``a (1 - (s*/gap)^2)`` (broadcasting)."""
+    a, b = cfg.agent_accel, cfg.agent_decel
+    s_star = cfg.agent_min_gap + np.maximum(
+        0.0, v * cfg.agent_time_headway + v * (v - v_lead) / (2 * np.sqrt(a * b)))
+    return a * (1.0 - (s_star / np.maximum(gap, 0.05)) ** 2)
+
+
+def step_agents(paths: AgentPaths, scene: Scene, step: int, cur: np.ndarray, cur_valid: np.ndarray,
+                s: np.ndarray, v: np.ndarray, cfg: SimConfig):
+    """Advance every non-ego agent from ``step`` to ``step + 1``.
+
+    ``cur`` (A, 5) / ``cur_valid`` (A,) are the current states (the ego's already at its current
+    state); ``s``, ``v`` (A,) the reactive agents' arc length and speed (updated in place).
+    Returns the next ``(states (A, 5), valid (A,))`` without the ego (left as in ``cur``).
+    """
+    ag = scene.agents
+    S = ag.num_steps
+    t1 = min(step + 1, S - 1)
+    nxt, nval = cur.copy(), cur_valid.copy()
+    log = ~paths.reactive
+    log[scene.ego_index] = False
+    nxt[log] = ag.states[log, t1]
+    nval[log] = ag.valid[log, t1]
+    r = np.flatnonzero(paths.reactive & cur_valid)
+    if len(r):
+        # leaders: agents whose box centre lies on the path ahead (window of agent_look metres)
+        spacing = np.maximum(paths.cum[r, -1] / np.maximum(
+            (paths.cum[r] < paths.cum[r, -1:]).sum(1), 1), 1e-3)
+        k0 = np.floor(s[r] / spacing).astype(int)
+        K = int(cfg.agent_look) + 1
+        kk = np.minimum(k0[:, None] + np.arange(K)[None], paths.pts.shape[1] - 1)  # (R, K)
+        win = paths.pts[r[:, None], kk]  # (R, K, 2)
+        d = np.linalg.norm(win[:, None] - cur[None, :, None, :2], axis=-1)  # (R, A, K)
+        kmin = d.argmin(-1)
+        dmin = np.take_along_axis(d, kmin[..., None], -1)[..., 0]  # (R, A)
+        arc = paths.cum[r[:, None], np.take_along_axis(kk, kmin, 1)]  # (R, A)
+        head = paths.heading[r[:, None], np.take_along_axis(kk, kmin, 1)]
+        on = (dmin < (ag.width[r, None] + ag.width[None]) / 2 + 0.3) & cur_valid[None]
+        on &= arc > s[r, None] + 0.1
+        on[np.arange(len(r)), r] = False
+        gap = arc - s[r, None] - (ag.length[r, None] + ag.length[None]) / 2
+        v_lead = np.maximum(cur[None, :, 3] * np.cos(cur[None, :, 2] - head), 0.0)
+        a_int = np.where(on, _idm_interaction(v[r, None], v_lead, gap, cfg), np.inf).min(1)
+        # log tracking: the logged speed, plus a bounded catch-up towards the logged position
+        ls, lv, la = paths.s_log[r, step], paths.v_log[r, step], paths.a_log[r, step]
+        v_ref = np.maximum(lv + np.clip(0.5 * (ls - s[r]), -10.0, cfg.agent_catch_up), 0.0)
+        a_track = la + 1.5 * (v_ref - v[r])
+        acc = np.clip(np.minimum(a_track, a_int), -cfg.max_decel, cfg.max_accel)
+        v1 = np.maximum(v[r] + acc * DT, 0.0)
+        s[r] = np.minimum(s[r] + 0.5 * (v[r] + v1) * DT, paths.cum[r, -1])
+        for n, i in enumerate(r):
+            x, y, yaw = paths.pose(i, s[i])
+            nxt[i] = [x, y, yaw, v1[n], (v1[n] - v[i]) / DT]
+        v[r] = v1
+        done = (step + 1 > paths.last[r]) & (s[r] >= paths.cum[r, -1] - 0.3)
+        nval[r] = ~done
+    # reactive agents appearing at their first logged step start from the log
+    born = np.flatnonzero(paths.reactive & ~cur_valid & (paths.first == step + 1))
+    for i in born:
+        s[i], v[i] = paths.s_log[i, step + 1], paths.v_log[i, step + 1]
+        nxt[i], nval[i] = ag.states[i, step + 1], True
+    return nxt, nval

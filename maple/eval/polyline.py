@@ -1,0 +1,72 @@
+"""Polyline and frame helpers of the closed-loop simulator (numpy, world frame, metres).
+
+Projection onto a polyline returns arc length from its first point and a lateral offset
+positive to the left of the direction of travel; ego frames are x forward, y left.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def project(p: np.ndarray, pts: np.ndarray, cum: np.ndarray, lo: int = 0, hi: int | None = None):
+    """Nearest point of polyline ``pts`` (P, 2) (segments ``lo..hi-1``) to ``p`` (2,):
+    ``(arc, lateral, distance)``; lateral positive to the left."""
+    hi = len(pts) if hi is None else hi
+    a, b = pts[lo:hi - 1], pts[lo + 1:hi]
+    d = b - a
+    l2 = np.maximum((d * d).sum(1), 1e-12)
+    t = np.clip(((p - a) * d).sum(1) / l2, 0.0, 1.0)
+    q = a + t[:, None] * d
+    dist = np.hypot(*(p - q).T)
+    i = int(np.argmin(dist))
+    ln = np.sqrt(l2[i])
+    lat = (d[i, 0] * (p[1] - a[i, 1]) - d[i, 1] * (p[0] - a[i, 0])) / ln
+    return float(cum[lo + i] + t[i] * ln), float(np.sign(lat) * dist[i]), float(dist[i])
+
+
+def points_dist(points: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Distance ``(N,)`` of ``points`` (N, 2) to polyline ``pts`` (P, 2)."""
+    a, d = pts[:-1], np.diff(pts, axis=0)
+    l2 = np.maximum((d * d).sum(1), 1e-12)
+    rel = points[:, None, :] - a[None]
+    t = np.clip((rel * d).sum(-1) / l2, 0.0, 1.0)
+    return np.linalg.norm(rel - t[..., None] * d, axis=-1).min(1)
+
+
+def point_at(cum: np.ndarray, pts: np.ndarray, s) -> np.ndarray:
+    s = np.asarray(s, float)
+    return np.stack([np.interp(s, cum, pts[:, 0]), np.interp(s, cum, pts[:, 1])], -1)
+
+
+def dedup(pts: np.ndarray) -> np.ndarray:
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-6])
+    pts = pts[keep]
+    return pts if len(pts) >= 2 else np.concatenate([pts, pts[-1:] + [[1e-3, 0.0]]])
+
+
+def to_ego_frame(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """World ``(N, 2)`` -> frame of ``pose`` ``[x, y, yaw]`` (x forward, y left)."""
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    r = points - pose[:2]
+    return np.stack([c * r[:, 0] + s * r[:, 1], -s * r[:, 0] + c * r[:, 1]], -1)
+
+
+def from_ego_frame(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """Frame of ``pose`` ``[x, y, yaw]`` -> world ``(N, 2)``."""
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    return np.stack([pose[0] + c * points[:, 0] - s * points[:, 1],
+                     pose[1] + s * points[:, 0] + c * points[:, 1]], -1)
+
+
+
+def project_many(points: np.ndarray, pts: np.ndarray, cum: np.ndarray):
+    """Arc length and distance ``(N,)`` of ``points`` (N, 2) on polyline ``pts`` (P, 2)."""
+    a, d = pts[:-1], np.diff(pts, axis=0)
+    l2 = np.maximum((d * d).sum(1), 1e-12)
+    rel = points[:, None, :] - a[None]
+    t = np.clip((rel * d).sum(-1) / l2, 0.0, 1.0)
+    dist = np.linalg.norm(rel - t[..., None] * d, axis=-1)
+    i = dist.argmin(1)
+    n = np.arange(len(points))
+    return cum[i] + t[n, i] * np.sqrt(l2[i]), dist[n, i], i

@@ -1,0 +1,44 @@
+"""Stop lines of a scene for the closed-loop simulator: light-controlled and stop-sign lane
+ends (:mod:`maple.eval.sim` checks crossings, the expert stops before them)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from maple.scene.types import Scene
+
+
+@dataclass(frozen=True)
+class StopPoint:
+    """A lane's stop line (the lane's end, as :mod:`maple.scene.checks`): ``point`` (2,) and the
+    unit driving direction ``tangent`` (2,); ``light`` / ``sign`` index the map's lists."""
+
+    lane_id: int
+    point: np.ndarray
+    tangent: np.ndarray
+    light: int = -1
+    sign: int = -1
+
+    def front_offset(self, front: np.ndarray, heading: np.ndarray) -> tuple[float, float, bool]:
+        """``(longitudinal, lateral, aligned)`` of a front point; lon < 0 before the line."""
+        r = front - self.point
+        lon = float(r @ self.tangent)
+        lat = float(r[1] * self.tangent[0] - r[0] * self.tangent[1])
+        return lon, lat, bool(heading @ self.tangent > 0.5)
+
+
+def stop_points(scene: Scene) -> list[StopPoint]:
+    """Every light-controlled and stop-sign lane end of the map."""
+    out = []
+    m = scene.map
+    for kind, items in (("light", m.traffic_lights), ("sign", m.stop_signs)):
+        for i, item in enumerate(items):
+            for lid in item.lane_ids:
+                c = m.lane(lid).centerline
+                t = c[-1] - c[-2]
+                t = t / max(float(np.linalg.norm(t)), 1e-9)
+                kw = {kind: i}
+                out.append(StopPoint(lid, c[-1].copy(), t, **kw))
+    return out
