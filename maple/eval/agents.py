@@ -20,7 +20,7 @@ class AgentPaths:
     ``a_log`` (A, S) logged arc length / its rate / its acceleration per step (extrapolated
     past the last valid step at the final speed); ``first`` / ``last`` (A,) valid span;
     ``reactive`` (A,) which agents the IDM drives; ``yaw_cum`` / ``yaw`` per agent (lists) the
-    logged yaw by arc length."""
+    logged yaw by arc length; ``spacing`` (A,) the mean spacing of each path's points (m)."""
 
     pts: np.ndarray
     cum: np.ndarray
@@ -33,6 +33,7 @@ class AgentPaths:
     reactive: np.ndarray
     yaw_cum: list
     yaw: list
+    spacing: np.ndarray
 
     @staticmethod
     def build(scene: Scene, mode: AgentMode) -> AgentPaths:
@@ -74,7 +75,9 @@ class AgentPaths:
         if mode == "reactive":
             reactive = ~np.isin(ag.types, REPLAYED)
             reactive[scene.ego_index] = False
-        return AgentPaths(pts, cum, heading, s_log, v_log, a_log, first, last, reactive, yc, yw)
+        spacing = np.maximum(cum[:, -1] / np.maximum((cum < cum[:, -1:]).sum(1), 1), 1e-3)
+        return AgentPaths(pts, cum, heading, s_log, v_log, a_log, first, last, reactive, yc, yw,
+                          spacing)
 
     def pose(self, i: int, s: float) -> tuple[float, float, float]:
         cum = self.cum[i]
@@ -89,6 +92,44 @@ def _idm_interaction(v, v_lead, gap, cfg: SimConfig):
     s_star = cfg.agent_min_gap + np.maximum(
         0.0, v * cfg.agent_time_headway + v * (v - v_lead) / (2 * np.sqrt(a * b)))
     return a * (1.0 - (s_star / np.maximum(gap, 0.05)) ** 2)
+
+
+def _leader_accel(paths: AgentPaths, ag, r: np.ndarray, kk: np.ndarray, cur: np.ndarray,
+                  cur_valid: np.ndarray, s: np.ndarray, v: np.ndarray, cfg: SimConfig
+                  ) -> np.ndarray:
+    """The IDM interaction acceleration (R,) of reactive agents ``r`` with the most limiting
+    agent whose box centre lies on their path window ``kk`` (R, K) of point indices ahead
+    (``inf`` where none): an agent is on the path when its distance to the window's nearest
+    point is below half the two widths + 0.3 m and that point is ahead of the agent.
+
+    Distances are computed only for the (agent, other) pairs whose other lies in the window's
+    bounding box widened by that threshold (+1 m): no pair outside can be on the path."""
+    win = paths.pts[r[:, None], kk]  # (R, K, 2)
+    pos = cur[:, :2]
+    reach = (ag.width[r, None] + ag.width[None]) / 2 + 0.3  # (R, A)
+    lo, hi = win.min(1)[:, None] - 1.0, win.max(1)[:, None] + 1.0  # (R, 1, 2)
+    near = ((pos[None] >= lo - reach[..., None]) & (pos[None] <= hi + reach[..., None])).all(-1)
+    near &= cur_valid[None]
+    near[np.arange(len(r)), r] = False
+    ri, ai = np.nonzero(near)
+    a_int = np.full(len(r), np.inf)
+    if len(ri) == 0:
+        return a_int
+    d = np.linalg.norm(win[ri] - pos[ai, None], axis=-1)  # (N, K)
+    kmin = d.argmin(-1)
+    n = np.arange(len(ri))
+    dmin = d[n, kmin]
+    agent = r[ri]
+    k = kk[ri, kmin]
+    arc, head = paths.cum[agent, k], paths.heading[agent, k]
+    on = (dmin < reach[ri, ai]) & (arc > s[agent] + 0.1)
+    if not on.any():
+        return a_int
+    gap = arc - s[agent] - (ag.length[agent] + ag.length[ai]) / 2
+    v_lead = np.maximum(cur[ai, 3] * np.cos(cur[ai, 2] - head), 0.0)
+    acc = _idm_interaction(v[agent], v_lead, gap, cfg)
+    np.minimum.at(a_int, ri[on], acc[on])
+    return a_int
 
 
 def step_agents(paths: AgentPaths, scene: Scene, step: int, cur: np.ndarray, cur_valid: np.ndarray,
@@ -110,23 +151,10 @@ def step_agents(paths: AgentPaths, scene: Scene, step: int, cur: np.ndarray, cur
     r = np.flatnonzero(paths.reactive & cur_valid)
     if len(r):
         # leaders: agents whose box centre lies on the path ahead (window of agent_look metres)
-        spacing = np.maximum(paths.cum[r, -1] / np.maximum(
-            (paths.cum[r] < paths.cum[r, -1:]).sum(1), 1), 1e-3)
-        k0 = np.floor(s[r] / spacing).astype(int)
+        k0 = np.floor(s[r] / paths.spacing[r]).astype(int)
         K = int(cfg.agent_look) + 1
         kk = np.minimum(k0[:, None] + np.arange(K)[None], paths.pts.shape[1] - 1)  # (R, K)
-        win = paths.pts[r[:, None], kk]  # (R, K, 2)
-        d = np.linalg.norm(win[:, None] - cur[None, :, None, :2], axis=-1)  # (R, A, K)
-        kmin = d.argmin(-1)
-        dmin = np.take_along_axis(d, kmin[..., None], -1)[..., 0]  # (R, A)
-        arc = paths.cum[r[:, None], np.take_along_axis(kk, kmin, 1)]  # (R, A)
-        head = paths.heading[r[:, None], np.take_along_axis(kk, kmin, 1)]
-        on = (dmin < (ag.width[r, None] + ag.width[None]) / 2 + 0.3) & cur_valid[None]
-        on &= arc > s[r, None] + 0.1
-        on[np.arange(len(r)), r] = False
-        gap = arc - s[r, None] - (ag.length[r, None] + ag.length[None]) / 2
-        v_lead = np.maximum(cur[None, :, 3] * np.cos(cur[None, :, 2] - head), 0.0)
-        a_int = np.where(on, _idm_interaction(v[r, None], v_lead, gap, cfg), np.inf).min(1)
+        a_int = _leader_accel(paths, ag, r, kk, cur, cur_valid, s, v, cfg)
         # log tracking: the logged speed, plus a bounded catch-up towards the logged position
         ls, lv, la = paths.s_log[r, step], paths.v_log[r, step], paths.a_log[r, step]
         v_ref = np.maximum(lv + np.clip(0.5 * (ls - s[r]), -10.0, cfg.agent_catch_up), 0.0)
