@@ -3,7 +3,7 @@ steering, PI speed loop). World frame, metres, seconds, radians."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -33,12 +33,29 @@ def bicycle_step(state: np.ndarray, steer: float, accel: float, cfg: SimConfig,
 @dataclass
 class WorldPlan:
     """A plan in world coordinates: ``points`` (W + 1, 2) starting at the ego's position when it
-    was made, ``times`` (W + 1,) seconds after ``t0``, ``cum`` arc length (W + 1,)."""
+    was made, ``times`` (W + 1,) seconds after ``t0``, ``cum`` arc length (W + 1,).
+
+    What the controller reads at every step is derived once, when the plan is made: the
+    segment speeds and their mid times (:meth:`speed_at`) and the pure-pursuit polyline
+    (:meth:`pursuit_path`). Treat a plan as immutable."""
 
     points: np.ndarray
     times: np.ndarray
     cum: np.ndarray
     t0: float
+    _seg_speed: np.ndarray = field(init=False, repr=False)
+    _seg_mid: np.ndarray = field(init=False, repr=False)
+    _pursuit: tuple[np.ndarray, np.ndarray] | None = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._seg_speed = np.diff(self.cum) / np.diff(self.times)
+        self._seg_mid = 0.5 * (self.times[1:] + self.times[:-1])
+        self._pursuit = None
+        if len(self.points) >= 2:
+            d_end = self.points[-1] - self.points[-2]
+            n_end = np.linalg.norm(d_end)
+            if n_end > 1e-6:
+                self._pursuit = self._extended(d_end / n_end)
 
     @staticmethod
     def from_ego(waypoints: np.ndarray, pose: np.ndarray, waypoint_dt: float, t0: float):
@@ -49,9 +66,17 @@ class WorldPlan:
 
     def speed_at(self, tau: float) -> float:
         """The plan's speed (m/s) ``tau`` s after it was made (segment means, interpolated)."""
-        v = np.diff(self.cum) / np.diff(self.times)
-        mid = 0.5 * (self.times[1:] + self.times[:-1])
-        return float(np.interp(tau, mid, v))
+        return float(np.interp(tau, self._seg_mid, self._seg_speed))
+
+    def _extended(self, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pts = np.concatenate([self.points, self.points[-1:] + 50.0 * direction], 0)
+        return pts, arc_length(pts)
+
+    def pursuit_path(self, heading: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(points (W + 2, 2), arc length (W + 2,))``: the plan extended 50 m along its last
+        segment (along ``heading`` (2,), the ego's unit heading, where that segment has no
+        length), for pure pursuit past the plan's end."""
+        return self._pursuit if self._pursuit is not None else self._extended(heading)
 
 
 @dataclass
@@ -83,11 +108,7 @@ def track_plan(state: np.ndarray, plan: WorldPlan, t: float, ctrl: ControllerSta
     # steering: pure pursuit from the rear axle on the plan (extended along its last segment)
     steer = ctrl.steer
     if total > 0.5:
-        d_end = plan.points[-1] - plan.points[-2]
-        n_end = np.linalg.norm(d_end)
-        ext = d_end / n_end if n_end > 1e-6 else h
-        pts = np.concatenate([plan.points, plan.points[-1:] + 50.0 * ext], 0)
-        cum = arc_length(pts)
+        pts, cum = plan.pursuit_path(h)
         rear = pos - 0.5 * cfg.wheelbase * h
         s_rear = project(rear, pts, cum)[0]
         ld = cfg.lookahead_min + cfg.lookahead_gain * v

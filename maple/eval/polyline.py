@@ -6,6 +6,8 @@ positive to the left of the direction of travel; ego frames are x forward, y lef
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 
@@ -27,11 +29,34 @@ def project(p: np.ndarray, pts: np.ndarray, cum: np.ndarray, lo: int = 0, hi: in
 
 def points_dist(points: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Distance ``(N,)`` of ``points`` (N, 2) to polyline ``pts`` (P, 2)."""
-    a, d = pts[:-1], np.diff(pts, axis=0)
-    l2 = np.maximum((d * d).sum(1), 1e-12)
-    rel = points[:, None, :] - a[None]
-    t = np.clip((rel * d).sum(-1) / l2, 0.0, 1.0)
-    return np.linalg.norm(rel - t[..., None] * d, axis=-1).min(1)
+    return Segments.of([pts]).dist(points)
+
+
+@dataclass(frozen=True)
+class Segments:
+    """The segments of one or more polylines, for distance queries: starts ``a`` (N, 2),
+    vectors ``d`` (N, 2) and squared lengths ``l2`` (N,) (at least 1e-12)."""
+
+    a: np.ndarray
+    d: np.ndarray
+    l2: np.ndarray
+
+    @staticmethod
+    def of(polylines: list[np.ndarray]) -> Segments:
+        a = [p[:-1] for p in polylines]
+        d = [np.diff(p, axis=0) for p in polylines]
+        a_ = np.concatenate(a) if a else np.zeros((0, 2))
+        d_ = np.concatenate(d) if d else np.zeros((0, 2))
+        return Segments(a_, d_, np.maximum((d_ * d_).sum(1), 1e-12))
+
+    def dist(self, points: np.ndarray) -> np.ndarray:
+        """Distance ``(N,)`` of ``points`` (N, 2) to the nearest segment (``inf`` without
+        segments)."""
+        if len(self.a) == 0:
+            return np.full(len(points), np.inf)
+        rel = points[:, None, :] - self.a[None]
+        t = np.clip((rel * self.d).sum(-1) / self.l2, 0.0, 1.0)
+        return np.linalg.norm(rel - t[..., None] * self.d, axis=-1).min(1)
 
 
 def point_at(cum: np.ndarray, pts: np.ndarray, s) -> np.ndarray:

@@ -41,7 +41,7 @@ from maple.eval.agents import AgentPaths, step_agents
 from maple.eval.control import ControllerState, WorldPlan, bicycle_step, track_plan
 from maple.eval.expert_policy import ExpertPolicy
 from maple.eval.observation import ConstantVelocityPolicy, Observation, Policy
-from maple.eval.polyline import dedup, from_ego_frame, points_dist, project, to_ego_frame
+from maple.eval.polyline import Segments, dedup, from_ego_frame, project, to_ego_frame
 from maple.eval.simconfig import VEHICLES, AgentMode, SimConfig
 from maple.eval.stops import StopPoint, stop_points
 from maple.scene.checks import box_corners, boxes_overlap
@@ -133,7 +133,7 @@ class _Route:
     def __init__(self, scene: Scene, cfg: SimConfig):
         self.pts = dedup(np.asarray(scene.route, float))
         self.cum = arc_length(self.pts)
-        self.lanes = [scene.map.lane(i).centerline for i in scene.route_lanes]
+        self.lanes = Segments.of([scene.map.lane(i).centerline for i in scene.route_lanes])
         # the logged ego's progress per step (commands are looked up by route position)
         self.progress = 0.0
         self.update(scene.ego_states[0, :2], first=True)
@@ -161,7 +161,7 @@ class _Route:
     def distances(self, pos: np.ndarray) -> tuple[float, float]:
         """(distance to the route polyline, to the route polyline or its nearest lane)."""
         d = project(pos, self.pts, self.cum)[2]
-        d_lane = min([d] + [float(points_dist(pos[None], c)[0]) for c in self.lanes])
+        d_lane = min(d, float(self.lanes.dist(pos[None])[0]))
         return d, d_lane
 
 
