@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from maple.eval.polyline import dedup
+from maple.eval.polyline import dedup, interp_rows
 from maple.eval.simconfig import REPLAYED, AgentMode, SimConfig
 from maple.scene.paths import arc_length, resample
 from maple.scene.types import DT, Scene
@@ -19,8 +19,9 @@ class AgentPaths:
     about 1 m spacing, ``cum`` (A, P) arc length, ``heading`` (A, P); ``s_log``, ``v_log``,
     ``a_log`` (A, S) logged arc length / its rate / its acceleration per step (extrapolated
     past the last valid step at the final speed); ``first`` / ``last`` (A,) valid span;
-    ``reactive`` (A,) which agents the IDM drives; ``yaw_cum`` / ``yaw`` per agent (lists) the
-    logged yaw by arc length; ``spacing`` (A,) the mean spacing of each path's points (m)."""
+    ``reactive`` (A,) which agents the IDM drives; ``yaw_cum`` / ``yaw`` (A, Q) the logged yaw
+    by arc length at each valid logged step (rows padded by repeating their last entry);
+    ``spacing`` (A,) the mean spacing of each path's points (m)."""
 
     pts: np.ndarray
     cum: np.ndarray
@@ -31,8 +32,8 @@ class AgentPaths:
     first: np.ndarray
     last: np.ndarray
     reactive: np.ndarray
-    yaw_cum: list
-    yaw: list
+    yaw_cum: np.ndarray
+    yaw: np.ndarray
     spacing: np.ndarray
 
     @staticmethod
@@ -75,15 +76,25 @@ class AgentPaths:
         if mode == "reactive":
             reactive = ~np.isin(ag.types, REPLAYED)
             reactive[scene.ego_index] = False
+        yc, yw = _pad_rows(yc), _pad_rows(yw)
         spacing = np.maximum(cum[:, -1] / np.maximum((cum < cum[:, -1:]).sum(1), 1), 1e-3)
         return AgentPaths(pts, cum, heading, s_log, v_log, a_log, first, last, reactive, yc, yw,
                           spacing)
 
-    def pose(self, i: int, s: float) -> tuple[float, float, float]:
-        cum = self.cum[i]
-        x, y = np.interp(s, cum, self.pts[i, :, 0]), np.interp(s, cum, self.pts[i, :, 1])
-        yaw = float(np.interp(s, self.yaw_cum[i], self.yaw[i]))
-        return float(x), float(y), (yaw + np.pi) % (2 * np.pi) - np.pi
+    def poses(self, idx: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(x, y, yaw)`` (N,) of agents ``idx`` (N,) at arc lengths ``s`` (N,) along their
+        paths (yaw wrapped to [-pi, pi))."""
+        cum = self.cum[idx]
+        x = interp_rows(s, cum, self.pts[idx, :, 0])
+        y = interp_rows(s, cum, self.pts[idx, :, 1])
+        yaw = interp_rows(s, self.yaw_cum[idx], self.yaw[idx])
+        return x, y, (yaw + np.pi) % (2 * np.pi) - np.pi
+
+
+def _pad_rows(rows: list[np.ndarray]) -> np.ndarray:
+    """1-D arrays -> (len(rows), max length), each row padded by repeating its last value."""
+    n = max(len(r) for r in rows)
+    return np.stack([np.concatenate([r, np.full(n - len(r), r[-1])]) for r in rows])
 
 
 def _idm_interaction(v, v_lead, gap, cfg: SimConfig):
@@ -162,9 +173,8 @@ def step_agents(paths: AgentPaths, scene: Scene, step: int, cur: np.ndarray, cur
         acc = np.clip(np.minimum(a_track, a_int), -cfg.max_decel, cfg.max_accel)
         v1 = np.maximum(v[r] + acc * DT, 0.0)
         s[r] = np.minimum(s[r] + 0.5 * (v[r] + v1) * DT, paths.cum[r, -1])
-        for n, i in enumerate(r):
-            x, y, yaw = paths.pose(i, s[i])
-            nxt[i] = [x, y, yaw, v1[n], (v1[n] - v[i]) / DT]
+        nxt[r, 0], nxt[r, 1], nxt[r, 2] = paths.poses(r, s[r])
+        nxt[r, 3], nxt[r, 4] = v1, (v1 - v[r]) / DT
         v[r] = v1
         done = (step + 1 > paths.last[r]) & (s[r] >= paths.cum[r, -1] - 0.3)
         nval[r] = ~done

@@ -1,0 +1,77 @@
+"""Reactive agents of the closed-loop simulator: batched path poses and leader search."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from maple.eval.agents import AgentPaths, step_agents
+from maple.eval.simconfig import SimConfig
+from maple.scene.generator import generate_scene
+from maple.scene.paths import arc_length
+
+
+def test_poses_equal_one_agent_at_a_time_interpolation():
+    scene = generate_scene("HighwayCutIn", 2)
+    paths = AgentPaths.build(scene, "reactive")
+    ag = scene.agents
+    rng = np.random.default_rng(0)
+    idx = np.flatnonzero(ag.valid.any(1))
+    for _ in range(20):
+        s = rng.uniform(-1.0, 1.05, len(idx)) * paths.cum[idx, -1]
+        s[::3] = paths.cum[idx[::3], -1]  # at the end of the path
+        x, y, yaw = paths.poses(idx, s)
+        for n, i in enumerate(idx):
+            valid = np.flatnonzero(ag.valid[i])
+            yc = arc_length(ag.states[i, valid, :2])
+            raw_yaw = float(np.interp(s[n], yc, np.unwrap(ag.states[i, valid, 2])))
+            assert x[n] == np.interp(s[n], paths.cum[i], paths.pts[i, :, 0])
+            assert y[n] == np.interp(s[n], paths.cum[i], paths.pts[i, :, 1])
+            assert yaw[n] == (raw_yaw + np.pi) % (2 * np.pi) - np.pi
+
+
+def full_search_accel(paths, scene, r, cur, cur_valid, s, v, cfg):
+    """The leader acceleration over every (agent, other) pair, without the bounding-box
+    pre-selection (the reference for :func:`step_agents`)."""
+    from maple.eval.agents import _idm_interaction
+
+    ag = scene.agents
+    k0 = np.floor(s[r] / paths.spacing[r]).astype(int)
+    kk = np.minimum(k0[:, None] + np.arange(int(cfg.agent_look) + 1)[None],
+                    paths.pts.shape[1] - 1)
+    win = paths.pts[r[:, None], kk]
+    d = np.linalg.norm(win[:, None] - cur[None, :, None, :2], axis=-1)
+    kmin = d.argmin(-1)
+    dmin = np.take_along_axis(d, kmin[..., None], -1)[..., 0]
+    arc = paths.cum[r[:, None], np.take_along_axis(kk, kmin, 1)]
+    head = paths.heading[r[:, None], np.take_along_axis(kk, kmin, 1)]
+    on = (dmin < (ag.width[r, None] + ag.width[None]) / 2 + 0.3) & cur_valid[None]
+    on &= arc > s[r, None] + 0.1
+    on[np.arange(len(r)), r] = False
+    gap = arc - s[r, None] - (ag.length[r, None] + ag.length[None]) / 2
+    v_lead = np.maximum(cur[None, :, 3] * np.cos(cur[None, :, 2] - head), 0.0)
+    return np.where(on, _idm_interaction(v[r, None], v_lead, gap, cfg), np.inf).min(1)
+
+
+def test_leader_search_equals_the_search_over_every_pair():
+    from maple.eval.agents import _leader_accel
+
+    cfg = SimConfig()
+    hits = 0
+    for name, seed in (("HighwayCutIn", 0), ("SignalizedJunctionLeftTurn", 1),
+                       ("ParkedObstacle", 2)):
+        scene = generate_scene(name, seed)
+        paths = AgentPaths.build(scene, "reactive")
+        s, v = paths.s_log[:, 0].copy(), paths.v_log[:, 0].copy()
+        cur, val = scene.agents.states[:, 0].copy(), scene.agents.valid[:, 0].copy()
+        for k in range(0, scene.num_steps - 1):
+            r = np.flatnonzero(paths.reactive & val)
+            if len(r):
+                k0 = np.floor(s[r] / paths.spacing[r]).astype(int)
+                kk = np.minimum(k0[:, None] + np.arange(int(cfg.agent_look) + 1)[None],
+                                paths.pts.shape[1] - 1)
+                got = _leader_accel(paths, scene.agents, r, kk, cur, val, s, v, cfg)
+                want = full_search_accel(paths, scene, r, cur, val, s, v, cfg)
+                np.testing.assert_array_equal(got, want)
+                hits += int(np.isfinite(want).sum())
+            cur, val = step_agents(paths, scene, k, cur, val, s, v, cfg)
+    assert hits > 50  # agents did follow leaders
