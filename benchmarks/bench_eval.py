@@ -7,13 +7,15 @@ worker processes for the MAPLE policy, and the whole ``b2d-lite`` suite with 2 w
 Without ``--checkpoint`` the default model (``ModelConfig()``, untrained) is saved to a
 temporary checkpoint and used. ``--baselines`` also runs the expert and constant velocity on
 the whole suite (the sanity check: the expert reaches DS >= 90, constant velocity far lower).
-Target (issue 6): ``b2d-lite`` in at most 10 minutes with 2 workers.
+Target (issue 6): ``b2d-lite`` in at most 10 minutes with 2 workers; issue 10: at most 75 s.
+Each timing is printed with the machine's load average (compare runs only at a like load).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -43,6 +45,10 @@ def timed(routes, spec, workers):
     return out, sec
 
 
+def load() -> str:
+    return "load average " + " ".join(f"{v:.2f}" for v in os.getloadavg())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--checkpoint", default=None)
@@ -54,29 +60,32 @@ def main() -> None:
     ckpt = args.checkpoint or default_checkpoint(tmp)
     spec = PolicySpec("maple", ckpt)
     rows, table = {}, {}
+    load_start = os.getloadavg()
     sub = get_suite("b2d-lite", limit=args.routes)
     for w in (1, 2):
         _, sec = timed(sub, spec, w)
         rows[f"maple_{w}w_routes_per_min"] = 60 * len(sub) / sec
         print(f"maple, {len(sub)} routes, {w} worker(s): {sec:.1f} s = "
-              f"{60 * len(sub) / sec:.1f} routes/min", flush=True)
+              f"{60 * len(sub) / sec:.1f} routes/min ({load()})", flush=True)
     full = get_suite("b2d-lite")
     if args.full:
         out, sec = timed(full, spec, 2)
         rows["maple_b2d_lite_2w_s"] = sec
         table["maple"] = summary(out)
-        print(f"maple, b2d-lite ({len(full)} routes), 2 workers: {sec:.1f} s (target <= 600 s)",
-              flush=True)
+        print(f"maple, b2d-lite ({len(full)} routes), 2 workers: {sec:.1f} s (target <= 75 s, "
+              f"{load()})", flush=True)
     if args.baselines:
         for kind in ("expert", "cv"):
             out, sec = timed(full, PolicySpec(kind), 2)
+            rows[f"{kind}_b2d_lite_2w_s"] = sec
             table[kind] = summary(out)
             print(f"{kind}, b2d-lite, 2 workers: {sec:.1f} s, DS "
-                  f"{table[kind]['closed_loop/driving_score']:.1f}", flush=True)
+                  f"{table[kind]['closed_loop/driving_score']:.1f} ({load()})", flush=True)
     if table:
         print(M.markdown_table(table))
     print(json.dumps({"checkpoint": ckpt, **rows,
-                      **{f"{k}_ds": v["closed_loop/driving_score"] for k, v in table.items()}}))
+                      **{f"{k}_ds": v["closed_loop/driving_score"] for k, v in table.items()},
+                      "loadavg_start": list(load_start), "loadavg_end": list(os.getloadavg())}))
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
@@ -56,6 +57,7 @@ def eval_command(
     label = name or (policy if policy != "maple" else f"maple ({checkpoint})")
     bar = tqdm(total=len(routes), desc=f"{suite} / {policy}", unit="route", file=sys.stderr,
                disable=None)
+    load0 = os.getloadavg()
     t0 = time.perf_counter()
 
     def progress(o) -> None:
@@ -66,12 +68,15 @@ def eval_command(
                         progress=progress)
     bar.close()
     seconds = time.perf_counter() - t0
+    load1 = os.getloadavg()
     if log_rerun:
         _log(out_dir / "eval.rrd", outcomes)
-    res, table_path, table = write_report(out_dir, label, spec, suite, outcomes, seconds)
+    res, table_path, table = write_report(out_dir, label, spec, suite, outcomes, seconds,
+                                          loadavg=(load0, load1))
     typer.echo(table)
     typer.echo(f"{len(routes)} routes in {seconds:.1f} s ({60 * len(routes) / seconds:.1f} "
-               f"routes/min, {workers} worker(s)); wrote {res} and {table_path}"
+               f"routes/min, {workers} worker(s); load average {load0[0]:.2f} -> "
+               f"{load1[0]:.2f}); wrote {res} and {table_path}"
                + (f" and {out_dir / 'eval.rrd'}" if log_rerun else ""))
 
 

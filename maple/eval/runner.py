@@ -213,14 +213,20 @@ def summary(outcomes: Sequence[RouteOutcome]) -> dict[str, float]:
 
 
 def write_report(out_dir: Path, name: str, spec: PolicySpec, suite: str,
-                 outcomes: Sequence[RouteOutcome], seconds: float) -> tuple[Path, Path, str]:
+                 outcomes: Sequence[RouteOutcome], seconds: float,
+                 loadavg: tuple[Sequence[float], Sequence[float]] | None = None
+                 ) -> tuple[Path, Path, str]:
     """``results.json`` (spec, summary, every route) and ``table.md`` in ``out_dir``, each
-    written to a temporary file and renamed. Returns both paths and the table."""
+    written to a temporary file and renamed. Returns both paths and the table.
+    ``loadavg``: the machine's load averages (1, 5, 15 min) when the run started and ended,
+    kept beside ``seconds``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     s = summary(outcomes)
     table = M.markdown_table({name: s})
     doc = {"suite": suite, "policy": asdict(spec), "routes": len(outcomes),
            "seconds": seconds, "summary": s, "per_route": [o.scores for o in outcomes]}
+    if loadavg is not None:
+        doc["loadavg_start"], doc["loadavg_end"] = (list(v) for v in loadavg)
     paths = (out_dir / "results.json", out_dir / "table.md")
     for path, text in zip(paths, (json.dumps(doc, indent=1, default=_json_default),
                                   table + "\n"), strict=True):
