@@ -171,22 +171,21 @@ class MapIndex:
             ok = len(lane.left_boundary) >= 2 and len(lane.right_boundary) >= 2
             frac = (starts[:-1, None] + (starts[1:] - starts[:-1])[:, None]
                     * np.linspace(0, 1, P)) / max(total, 1e-9)
-            for k in range(len(segs)):
-                pieces.append(segs[k])
-                seg_lane.append(li)
-                has_b.append(ok)
-                if ok:
-                    lb, rb = lane.left_boundary, lane.right_boundary
-                    lefts.append(interp_polyline(lb, frac[k] * arclength(lb)[-1]))
-                    rights.append(interp_polyline(rb, frac[k] * arclength(rb)[-1]))
-                else:
-                    lefts.append(segs[k].copy())
-                    rights.append(segs[k].copy())
+            pieces.extend(segs)
+            seg_lane.extend([li] * len(segs))
+            has_b.extend([ok] * len(segs))
+            if ok:  # every piece's boundaries at once (the same values as piece by piece)
+                lb, rb = lane.left_boundary, lane.right_boundary
+                lefts.extend(interp_polyline(lb, frac * arclength(lb)[-1]))
+                rights.extend(interp_polyline(rb, frac * arclength(rb)[-1]))
+            else:
+                lefts.extend(segs.copy())
+                rights.extend(segs.copy())
             n = max(2, math.ceil(total / DENSE_SPACING) + 1)
             s = np.linspace(0.0, total, n)
-            xy = interp_polyline(c, s, cum)
-            d = interp_polyline(c, np.minimum(s + 0.5, total + 0.5), cum) - interp_polyline(
-                c, s - 0.5, cum)
+            xy, ahead, behind = interp_polyline(
+                c, np.stack([s, np.minimum(s + 0.5, total + 0.5), s - 0.5]), cum)
+            d = ahead - behind
             pt_xy.append(xy)
             pt_lane.append(np.full(n, li))
             pt_s.append(s)
