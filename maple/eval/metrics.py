@@ -268,7 +268,8 @@ COMFORT_BOUNDS: dict[str, tuple[float, float]] = {
 
 
 def comfort_signals(ego_states: np.ndarray, dt: float = DT) -> dict[str, np.ndarray]:
-    """The six comfort signals of a ``(T, 5)`` ego trace, each ``(T,)`` (units in COMFORT_BOUNDS).
+    """The six comfort signals of a ``(T, 5)`` ego trace, each ``(T,)`` (units in COMFORT_BOUNDS);
+    a ``(T, N, 5)`` stack of N traces gives ``(T, N)`` signals, each trace's the same as alone.
 
     Every derivative is a Savitzky-Golay derivative (window :data:`SAVGOL_WINDOW`, shrunk to the
     largest odd length <= T, polynomial order :data:`SAVGOL_POLYORDER`, ``mode="interp"``):
@@ -286,27 +287,34 @@ def comfort_signals(ego_states: np.ndarray, dt: float = DT) -> dict[str, np.ndar
     def deriv(y: np.ndarray) -> np.ndarray:
         return savgol_filter(y, window, SAVGOL_POLYORDER, deriv=1, delta=dt, axis=0)
 
-    yaw = np.unwrap(states[:, YAW])
-    forward = np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)  # (T, 2)
-    left = np.stack([-forward[:, 1], forward[:, 0]], axis=-1)  # (T, 2)
-    accel = deriv(states[:, SPEED, None] * forward)  # (T, 2)
+    yaw = np.unwrap(states[..., YAW], axis=0)
+    forward = np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)  # (T, ..., 2)
+    left = np.stack([-forward[..., 1], forward[..., 0]], axis=-1)  # (T, ..., 2)
+    # the first derivatives of every trace in one filter call, then the second ones
+    first = deriv(np.concatenate([states[..., SPEED, None] * forward, yaw[..., None]], -1))
+    accel, yaw_rate = first[..., :2], first[..., 2]
     lon_accel = (accel * forward).sum(-1)
-    yaw_rate = deriv(yaw)
+    second = deriv(np.stack([np.hypot(accel[..., 0], accel[..., 1]), lon_accel, yaw_rate], -1))
     return {
         "lon_accel": lon_accel,
         "lat_accel": (accel * left).sum(-1),
-        "jerk": deriv(np.hypot(accel[:, 0], accel[:, 1])),
-        "lon_jerk": deriv(lon_accel),
-        "yaw_accel": deriv(yaw_rate),
+        "jerk": second[..., 0],
+        "lon_jerk": second[..., 1],
+        "yaw_accel": second[..., 2],
         "yaw_rate": yaw_rate,
     }
 
 
+def _inside_bounds(signals: dict[str, np.ndarray]) -> np.ndarray:
+    """Per trace (the signals' axes after time): every signal strictly inside its bound."""
+    ok = [((signals[name] > lo) & (signals[name] < hi)).all(0)
+          for name, (lo, hi) in COMFORT_BOUNDS.items()]
+    return np.logical_and.reduce(ok)
+
+
 def is_comfortable(ego_states: np.ndarray, dt: float = DT) -> bool:
     """Whether every comfort signal of the trace stays strictly inside its nuPlan bound."""
-    signals = comfort_signals(ego_states, dt)
-    return all(bool(((signals[name] > lo) & (signals[name] < hi)).all())
-               for name, (lo, hi) in COMFORT_BOUNDS.items())
+    return bool(_inside_bounds(comfort_signals(ego_states, dt)))
 
 
 def comfort_segments(num_samples: int) -> list[slice]:
@@ -320,12 +328,14 @@ def comfort_segments(num_samples: int) -> list[slice]:
 
 def comfort(record: RouteRecord) -> float:
     """Share of comfortable segments in percent; each segment is smoothed on its own, as in
-    Bench2Drive. NaN when the trace is too short to differentiate."""
+    Bench2Drive (all segments have one length, so they are filtered as one stack). NaN when
+    the trace is too short to differentiate."""
     if record.ego_states.shape[0] <= SAVGOL_POLYORDER:
         return math.nan
-    ok = [is_comfortable(record.ego_states[seg], record.dt)
-          for seg in comfort_segments(record.ego_states.shape[0])]
-    return 100.0 * sum(ok) / len(ok)
+    segs = comfort_segments(record.ego_states.shape[0])
+    stack = np.stack([record.ego_states[seg] for seg in segs], axis=1)  # (L, n_seg, 5)
+    ok = _inside_bounds(comfort_signals(stack, record.dt))
+    return 100.0 * int(ok.sum()) / len(segs)
 
 
 # --- multi-ability ---------------------------------------------------------------------------

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from maple.eval.metrics import (
+    COMFORT_BOUNDS,
     COMFORT_SEGMENT,
     INFRACTION_MULTIPLIERS,
     NUM_CHECKPOINTS,
@@ -320,3 +321,51 @@ def test_summarize_and_markdown_table():
 
     with pytest.raises(ValueError):
         summarize([])
+
+
+def one_signal_at_a_time(states: np.ndarray) -> dict[str, np.ndarray]:
+    """The comfort signals of one (T, 5) trace, every derivative its own filter call (the
+    definition that :func:`comfort_signals` batches)."""
+    from scipy.signal import savgol_filter
+
+    n = len(states)
+    w = min(7, n if n % 2 else n - 1)
+
+    def deriv(y):
+        return savgol_filter(y, w, 2, deriv=1, delta=DT, axis=0)
+
+    yaw = np.unwrap(states[:, 2])
+    fwd = np.stack([np.cos(yaw), np.sin(yaw)], -1)
+    left = np.stack([-fwd[:, 1], fwd[:, 0]], -1)
+    acc = deriv(states[:, 3, None] * fwd)
+    lon = (acc * fwd).sum(-1)
+    rate = deriv(yaw)
+    return {"lon_accel": lon, "lat_accel": (acc * left).sum(-1),
+            "jerk": deriv(np.hypot(acc[:, 0], acc[:, 1])), "lon_jerk": deriv(lon),
+            "yaw_accel": deriv(rate), "yaw_rate": rate}
+
+
+@pytest.mark.parametrize("length", [5, 20, 237])
+def test_stacked_comfort_equals_each_segment_on_its_own(length):
+    rng = np.random.default_rng(length)
+    speed = np.clip(8 + np.cumsum(rng.normal(0, 0.03, length)), 0, None)
+    if length > 110:  # a hard brake
+        speed[100:110] -= np.linspace(0, 5, 10)
+        speed[110:] -= 5
+    states = trace(speed, yaw_rate=0.3)
+    states[:, 2] = np.angle(np.exp(1j * (states[:, 2] + np.cumsum(rng.normal(0, 1e-3, length)))))
+    segs = comfort_segments(length)
+    stack = np.stack([states[s] for s in segs], 1)
+    batched = comfort_signals(stack)
+    verdicts = []
+    for i, seg in enumerate(segs):
+        ref = one_signal_at_a_time(states[seg])
+        for name, v in ref.items():
+            np.testing.assert_array_equal(batched[name][:, i], v, err_msg=name)
+            np.testing.assert_array_equal(comfort_signals(states[seg])[name], v, err_msg=name)
+        verdicts.append(all(((ref[k] > lo) & (ref[k] < hi)).all()
+                            for k, (lo, hi) in COMFORT_BOUNDS.items()))
+        assert is_comfortable(states[seg]) == verdicts[-1]
+    assert comfort(record(ego_states=states)) == 100.0 * sum(verdicts) / len(segs)
+    if length == 237:
+        assert 0 < sum(verdicts) < len(segs)  # some segments pass, some fail
