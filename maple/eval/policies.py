@@ -4,7 +4,9 @@
 :class:`~maple.data.config.SampleConfig` it was trained with. At every ``plan(obs)`` it:
 
 1. builds the model's input window at the current step from ``obs.to_scene()`` (the simulated
-   history only; the logged future is never read, see :func:`input_scene`);
+   history only; the logged future is never read, see :func:`input_scene`). The route's map
+   index and static raster are built once, at ``reset(scene)``, and shared by every replan's
+   input (only the light states differ between them, :meth:`MaplePolicy.route_cache`);
 2. runs one forward pass, rollout off (``rollout(..., horizon=0, policy="greedy")``) under
    ``torch.inference_mode``, and takes the ego's plan at frame 0 (ego frame at now, ``W_m``
    waypoints one ``model_waypoint_dt`` apart);

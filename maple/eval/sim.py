@@ -27,6 +27,13 @@ Scored route: generated scenes' route polylines run 60 m past where the logged e
 in the scene's time (a look-ahead for planners), so by default (``route_end="log"``) the route
 to complete ends at the projection of the logged ego's last valid position (at least 5 m);
 ``route_end="full"`` scores the whole polyline.
+
+Modules: this one holds the loop, the scored route and the results (and re-exports the
+names below); :mod:`~maple.eval.simconfig` the constants, :mod:`~maple.eval.observation`
+what a policy sees and the :class:`Policy` protocol, :mod:`~maple.eval.control` the ego's
+dynamics and controller, :mod:`~maple.eval.agents` the other agents,
+:mod:`~maple.eval.expert_policy` the privileged expert, :mod:`~maple.eval.stops` the stop
+lines and :mod:`~maple.eval.polyline` the numpy polyline helpers.
 """
 
 from __future__ import annotations
