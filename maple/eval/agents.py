@@ -84,11 +84,9 @@ class AgentPaths:
     def poses(self, idx: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(x, y, yaw)`` (N,) of agents ``idx`` (N,) at arc lengths ``s`` (N,) along their
         paths (yaw wrapped to [-pi, pi))."""
-        cum = self.cum[idx]
-        x = interp_rows(s, cum, self.pts[idx, :, 0])
-        y = interp_rows(s, cum, self.pts[idx, :, 1])
+        xy = interp_rows(s, self.cum[idx], self.pts[idx])
         yaw = interp_rows(s, self.yaw_cum[idx], self.yaw[idx])
-        return x, y, (yaw + np.pi) % (2 * np.pi) - np.pi
+        return xy[:, 0], xy[:, 1], (yaw + np.pi) % (2 * np.pi) - np.pi
 
 
 def _pad_rows(rows: list[np.ndarray]) -> np.ndarray:

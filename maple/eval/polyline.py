@@ -99,7 +99,8 @@ def project_many(points: np.ndarray, pts: np.ndarray, cum: np.ndarray):
 
 def interp_rows(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
     """``np.interp(x[n], xp[n], fp[n])`` for every row ``n`` at once, value for value: ``x``
-    (N,), ``xp`` (N, P) non-decreasing rows, ``fp`` (N, P). Like ``np.interp``: ``fp[n, 0]``
+    (N,), ``xp`` (N, P) non-decreasing rows, ``fp`` (N, P) or (N, P, K) (K values per knot,
+    each interpolated on its own: result (N,) or (N, K)). Like ``np.interp``: ``fp[n, 0]``
     before the first knot, ``fp[n, -1]`` at or past the last, the knot's value on a knot and
     ``slope * (x - xp[j]) + fp[j]`` between knots ``j`` and ``j + 1``. Rows padded by
     repeating their last knot and value give the same results as the unpadded rows."""
@@ -108,14 +109,17 @@ def interp_rows(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
     j = (xp <= x[:, None]).sum(1) - 1  # the last knot at or before x (-1: before the first)
     jc = np.clip(j, 0, max(P - 2, 0))
     jn = np.minimum(jc + 1, P - 1)
-    x0, x1, f0, f1 = xp[n, jc], xp[n, jn], fp[n, jc], fp[n, jn]
+    extra = (slice(None),) + (None,) * (fp.ndim - 2)  # (N,) -> (N, 1...) against fp's K
+    x_, j_ = x[extra], j[extra]
+    x0, x1 = xp[n, jc][extra], xp[n, jn][extra]
+    f0, f1 = fp[n, jc], fp[n, jn]
     with np.errstate(divide="ignore", invalid="ignore"):
         slope = (f1 - f0) / (x1 - x0)
-        out = slope * (x - x0) + f0
+        out = slope * (x_ - x0) + f0
         nan = np.isnan(out)
         if nan.any():  # as np.interp: try from the other knot, then a flat segment's value
-            out[nan] = (slope * (x - x1) + f1)[nan]
-            out[np.isnan(out) & (f0 == f1)] = f0[np.isnan(out) & (f0 == f1)]
-    out = np.where(x0 == x, f0, out)
-    out = np.where(j >= P - 1, fp[:, -1], out)
-    return np.where(j < 0, fp[:, 0], out)
+            out = np.where(nan, slope * (x_ - x1) + f1, out)
+            out = np.where(np.isnan(out) & (f0 == f1), f0, out)
+    out = np.where(x0 == x_, f0, out)
+    out = np.where(j_ >= P - 1, fp[:, -1], out)
+    return np.where(j_ < 0, fp[:, 0], out)

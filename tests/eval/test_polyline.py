@@ -37,6 +37,9 @@ def test_interp_rows_is_np_interp_value_for_value(where):
         got = interp_rows(x, xp, fp)
         ref = [np.interp(x[i], xp[i, :lens[i]], fp[i, :lens[i]]) for i in range(n)]
         np.testing.assert_array_equal(got, ref)
+        # several values per knot: each column as on its own
+        both = interp_rows(x, xp, np.stack([fp, -2 * fp], -1))
+        np.testing.assert_array_equal(both, np.stack([ref, interp_rows(x, xp, -2 * fp)], -1))
 
 
 def test_interp_rows_ends_and_a_single_knot():
