@@ -18,7 +18,7 @@ the scene's world frame; samples transform into their ego frame.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -99,6 +99,14 @@ def project_point(pts: np.ndarray, q: np.ndarray, cum: np.ndarray | None = None
     return float(cum[i] + u[i] * math.sqrt(den[i])), float(d[i])
 
 
+def light_state_table(m: SceneMap, num_steps: int) -> np.ndarray:
+    """``(L, S)`` int64 :class:`~maple.scene.types.LightState` of every traffic light of ``m``
+    per step (``(0, num_steps)`` without lights)."""
+    if not m.traffic_lights:
+        return np.zeros((0, num_steps), np.int64)
+    return np.stack([tl.states for tl in m.traffic_lights]).astype(np.int64)
+
+
 def wrap_angle(a: np.ndarray) -> np.ndarray:
     """Angles wrapped to (-pi, pi]."""
     return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
@@ -163,22 +171,21 @@ class MapIndex:
             ok = len(lane.left_boundary) >= 2 and len(lane.right_boundary) >= 2
             frac = (starts[:-1, None] + (starts[1:] - starts[:-1])[:, None]
                     * np.linspace(0, 1, P)) / max(total, 1e-9)
-            for k in range(len(segs)):
-                pieces.append(segs[k])
-                seg_lane.append(li)
-                has_b.append(ok)
-                if ok:
-                    lb, rb = lane.left_boundary, lane.right_boundary
-                    lefts.append(interp_polyline(lb, frac[k] * arclength(lb)[-1]))
-                    rights.append(interp_polyline(rb, frac[k] * arclength(rb)[-1]))
-                else:
-                    lefts.append(segs[k].copy())
-                    rights.append(segs[k].copy())
+            pieces.extend(segs)
+            seg_lane.extend([li] * len(segs))
+            has_b.extend([ok] * len(segs))
+            if ok:  # every piece's boundaries at once (the same values as piece by piece)
+                lb, rb = lane.left_boundary, lane.right_boundary
+                lefts.extend(interp_polyline(lb, frac * arclength(lb)[-1]))
+                rights.extend(interp_polyline(rb, frac * arclength(rb)[-1]))
+            else:
+                lefts.extend(segs.copy())
+                rights.extend(segs.copy())
             n = max(2, math.ceil(total / DENSE_SPACING) + 1)
             s = np.linspace(0.0, total, n)
-            xy = interp_polyline(c, s, cum)
-            d = interp_polyline(c, np.minimum(s + 0.5, total + 0.5), cum) - interp_polyline(
-                c, s - 0.5, cum)
+            xy, ahead, behind = interp_polyline(
+                c, np.stack([s, np.minimum(s + 0.5, total + 0.5), s - 0.5]), cum)
+            d = ahead - behind
             pt_xy.append(xy)
             pt_lane.append(np.full(n, li))
             pt_s.append(s)
@@ -200,8 +207,7 @@ class MapIndex:
                 j = lane_pos[lid]
                 if np.isnan(lane_sign_s[j]):
                     lane_sign_s[j] = project_point(m.lanes[j].centerline, ss.position)[0]
-        light_states = (np.stack([tl.states for tl in m.traffic_lights]).astype(np.int64)
-                        if m.traffic_lights else np.zeros((0, S), np.int64))
+        light_states = light_state_table(m, S)
 
         edges = [split_polyline(e, config.segment_length, P)[0] for e in m.road_edges
                  if len(e) >= 2]
@@ -233,6 +239,15 @@ class MapIndex:
             match_distance=config.lane_match_distance,
             match_heading=config.lane_match_heading,
         )
+
+    def with_lights(self, m: SceneMap, num_steps: int) -> MapIndex:
+        """This index with the light states of ``m`` (a map with this index's geometry, lanes
+        and lights, e.g. a cut or padded copy of a scene): everything else is shared, not
+        copied."""
+        if len(m.traffic_lights) != len(self.light_states):
+            raise ValueError(f"map has {len(m.traffic_lights)} traffic lights, the index "
+                             f"{len(self.light_states)}")
+        return replace(self, light_states=light_state_table(m, num_steps))
 
     def locate(self, xy: np.ndarray, yaw: np.ndarray, check_heading: np.ndarray,
                k: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
