@@ -36,7 +36,7 @@ from maple.data.samples import make_sample, valid_windows
 from maple.errors import MapleInputError
 from maple.rewards import RewardConfig, agent_collisions, agent_ttc
 from maple.rollout import RolloutTrace, rollout, trace_rewards
-from maple.scene.types import Scene
+from maple.scene.types import DT, Scene
 from workbench.edits import Edit, EditHistory
 
 REACTIVE_CHOICES = ("default", "selector")
@@ -245,12 +245,12 @@ def expert_trace(batch: Batch, reward_config: RewardConfig | None = None) -> Rol
     z = lambda *shape: torch.zeros(*shape)  # noqa: E731
     valid = batch.rollout_valid & batch.agent_mask[..., None]
     states = torch.where(valid[..., None], batch.rollout, torch.zeros(()))
-    step_s = batch.stride.to(torch.float32) * 0.1
+    step_s = batch.stride.to(torch.float32) * DT
     planner = torch.full((B, Nc), -1, dtype=torch.long)
     tr = RolloutTrace(
         batch_size=B, group_size=1, horizon=T, num_reactive=NR, policy="log", background="log",
         scene_id=list(batch.scene_id), agent_ids=[list(a) for a in batch.agent_ids],
-        planner_names=["ego"], dt=step_s, waypoint_dt=batch.waypoint_stride.float() * 0.1,
+        planner_names=["ego"], dt=step_s, waypoint_dt=batch.waypoint_stride.float() * DT,
         origin=batch.origin, yaw=batch.yaw, types=batch.types, size=batch.size,
         agent_mask=batch.agent_mask, tokens=z(B, R, A, 1), states=states, valid=valid,
         dyn_pred=z(B, A, R, 6), ms_logits=z(B, A, R, 1), ts_logits=z(B, A, R, 1),
