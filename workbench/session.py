@@ -194,7 +194,7 @@ def run_setups(scene: Scene, t: int, setups: Sequence[Setup], models: Mapping[st
             select = torch.tensor([s.reactive == "selector" for s in members])
             tr = rollout(lm.model, batch, group_size=G, policy="greedy", background=background,
                          ego_mode=scorer, select_planners=select, planner_override=po,
-                         reward_config=rc)
+                         reward_config=rc, aux=False)  # the app draws no perception head
             for g, s in enumerate(members):
                 out[s.name] = member(tr, g)
         for s in setups:
