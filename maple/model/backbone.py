@@ -254,21 +254,38 @@ class Qwen2Backbone(nn.Module):
         """Nothing to prepare: Hugging Face's cache grows by a step and is cropped back."""
         return cache
 
+    def _additive(self, allowed: Tensor) -> Tensor:
+        """A prepared 4D mask (B, 1, q, kv) for Hugging Face (used as given): 0 where a query
+        may attend, the dtype's lowest value elsewhere (a row with no allowed key stays finite)."""
+        dt = self.inp.weight.dtype
+        return torch.zeros(allowed.shape, dtype=dt, device=allowed.device).masked_fill(
+            ~allowed, torch.finfo(dt).min)
+
     def step(self, x: Tensor, mask: Tensor, cache: QwenCache) -> Tensor:
+        """One rollout step: the step's agent tokens see the cached prefix and each other (the
+        compact backbone's step mask, not the LLM's causal one: the ego in slot 0 sees the
+        agents of its own step), and nothing of earlier steps."""
         B, A = x.shape[:2]
         L = cache.length
         pos = torch.arange(L, L + A, device=x.device).expand(B, -1)
-        am = torch.cat([cache.mask, mask], dim=1).long()
+        keymask = torch.cat([cache.mask, mask], dim=1)  # (B, L + A)
+        am = self._additive(keymask[:, None, None, :].expand(B, 1, A, L + A))
         o = self.llm(inputs_embeds=self.inp(x), attention_mask=am, cache=cache.cache,
                      use_cache=True, position_ids=pos)
         cache.cache.crop(-A)  # drop this step's keys: the cache holds the prefix only
         return self.out(o.last_hidden_state)
 
     def full(self, prefix: Tensor, pmask: Tensor, agents: Tensor, amask: Tensor) -> Tensor:
-        """Reference without a cache: ``[prefix | agents]`` through the LLM in one call."""
-        L = prefix.shape[1]
-        am = torch.cat([pmask, amask], 1).long()
-        o = self.llm(inputs_embeds=self.inp(torch.cat([prefix, agents], 1)), attention_mask=am)
+        """Reference without a cache: ``[prefix | agents]`` through the LLM in one call (prefix
+        causal, agents attending to the prefix and to each other, as in :meth:`step`)."""
+        L, A = prefix.shape[1], agents.shape[1]
+        n = L + A
+        allowed = torch.ones(n, n, dtype=torch.bool, device=prefix.device).tril()
+        allowed[L:, L:] = True
+        keymask = torch.cat([pmask, amask], 1)
+        allowed = (allowed[None] & keymask[:, None, :])[:, None]
+        o = self.llm(inputs_embeds=self.inp(torch.cat([prefix, agents], 1)),
+                     attention_mask=self._additive(allowed))
         return self.out(o.last_hidden_state[:, L:])
 
     @staticmethod

@@ -175,3 +175,38 @@ def test_no_reactive_slots_with_planner_selection(tiny_scenes):
     assert tr.num_controlled == 1 and tr.planner.shape == (4, 1)
     assert tr.selector_logits is None and torch.equal(tr.logp_planner, torch.zeros(4))
     assert torch.isfinite(tr.logp).all()
+
+
+def test_ego_sees_the_agents_of_its_own_step(model, tiny_batch):
+    """Inside one rollout step the ego (slot 0) attends to the other agents' tokens of the
+    same step, with either backbone (the qwen2 step once used the LLM's causal mask, under
+    which slot 0 saw no agent of its step: a change of a reactive agent changed nothing)."""
+    with torch.no_grad():
+        ctx = model.encode(tiny_batch)
+        x = ctx.queries.clone()
+        m = ctx.agent_mask
+        b = int(torch.nonzero(m[:, 1])[0, 0])  # a sample with a reactive agent in slot 1
+        z = model.transition(x, m, ctx.cache)
+        x2 = x.clone()
+        x2[b, 1] += torch.randn_like(x2[b, 1])
+        z2 = model.transition(x2, m, ctx.cache)
+    assert (z2[b, 0] - z[b, 0]).abs().max() > 1e-4
+    # and the change stays inside its sample
+    others = torch.arange(m.shape[0]) != b
+    assert torch.allclose(z2[others], z[others], atol=1e-6)
+
+
+def test_a_reactive_agents_state_changes_the_egos_plan(model, tiny_batch):
+    """Moving a reactive agent by 13 m at frame 0 changes the ego's token and plan at frame 0
+    (without the dependence both would be bitwise the same)."""
+    import dataclasses
+
+    b = int(torch.nonzero(tiny_batch.agent_mask[:, 1])[0, 0])
+    moved = tiny_batch.perceived.clone()
+    moved[b, 1, :2] += torch.tensor([12.0, -6.0])
+    other = dataclasses.replace(tiny_batch, perceived=moved)
+    with torch.no_grad():
+        t0 = rollout(model, tiny_batch, horizon=0, policy="greedy", rewards=False)
+        t1 = rollout(model, other, horizon=0, policy="greedy", rewards=False)
+    assert (t1.tokens[b, 0, 0] - t0.tokens[b, 0, 0]).abs().max() > 1e-6
+    assert not torch.equal(t1.plans[b, 0, 0], t0.plans[b, 0, 0])
