@@ -64,14 +64,15 @@ class AgentPaths:
         d = np.diff(pts, axis=1)
         heading = np.arctan2(d[..., 1], d[..., 0])
         heading = np.concatenate([heading, heading[:, -1:]], 1)
-        v_log = np.gradient(s_log, DT, axis=1) if S > 1 else np.zeros((A, S))
+        v_log = _span_rate(s_log, first, last)
         for i in range(A):  # keep the final speed past the last valid step
             if 0 <= last[i] < S - 1:
                 v_end = v_log[i, max(last[i] - 1, 0)]
                 v_log[i, last[i] + 1:] = v_end
                 s_log[i, last[i] + 1:] = s_log[i, last[i]] + v_end * DT * np.arange(
                     1, S - last[i])
-        a_log = np.gradient(v_log, DT, axis=1) if S > 1 else np.zeros((A, S))
+        # v_log is defined from the first valid step on (extrapolated past the last)
+        a_log = _span_rate(v_log, first, np.where(last >= 0, S - 1, -1))
         reactive = np.zeros(A, bool)
         if mode == "reactive":
             reactive = ~np.isin(ag.types, REPLAYED)
@@ -87,6 +88,25 @@ class AgentPaths:
         xy = interp_rows(s, self.cum[idx], self.pts[idx])
         yaw = interp_rows(s, self.yaw_cum[idx], self.yaw[idx])
         return xy[:, 0], xy[:, 1], (yaw + np.pi) % (2 * np.pi) - np.pi
+
+
+def _span_rate(x: np.ndarray, first: np.ndarray, last: np.ndarray) -> np.ndarray:
+    """Rate of change per second of ``x`` (A, S) over each row's valid span ``first..last``:
+    central differences inside the span, one-sided ones at its ends. (``np.gradient`` over the
+    whole row would take a central difference against the padding at a span's first and last
+    step: an agent that appears during the log would start at half its speed.) Outside the
+    span: ``np.gradient`` of the padding (0 where it is constant)."""
+    A, S = x.shape
+    if S < 2:
+        return np.zeros((A, S))
+    g = np.gradient(x, DT, axis=1)
+    rows = np.flatnonzero((last > first) & (first >= 0))
+    f, la = first[rows], last[rows]
+    g[rows, f] = (x[rows, f + 1] - x[rows, f]) / DT
+    g[rows, la] = (x[rows, la] - x[rows, la - 1]) / DT
+    one = np.flatnonzero((last == first) & (first >= 0))
+    g[one, first[one]] = 0.0  # a single valid step: no rate to measure
+    return g
 
 
 def _pad_rows(rows: list[np.ndarray]) -> np.ndarray:

@@ -75,3 +75,24 @@ def test_leader_search_equals_the_search_over_every_pair():
                 hits += int(np.isfinite(want).sum())
             cur, val = step_agents(paths, scene, k, cur, val, s, v, cfg)
     assert hits > 50  # agents did follow leaders
+
+
+def test_an_agent_appearing_late_starts_at_its_logged_speed():
+    """A track that starts (or ends) inside the log gets one-sided differences at its ends:
+    np.gradient over the padded row once gave exactly half the speed at the first step."""
+    scene = generate_scene("HighwayCutIn", 2)
+    ag = scene.agents
+    moving = [i for i in range(ag.num_agents) if i != scene.ego_index and ag.valid[i].all()
+              and ag.states[i, :, 3].min() > 3.0]
+    i = moving[0]
+    ag.valid[i, :12] = False
+    ag.valid[i, 60:] = False
+    paths = AgentPaths.build(scene, "reactive")
+    step = np.linalg.norm(np.diff(ag.states[i, 12:60, :2], axis=0), axis=1) / 0.1
+    assert abs(paths.v_log[i, 12] - step[0]) < 1e-6 * max(step[0], 1)
+    assert abs(paths.v_log[i, 59] - step[-1]) < 1e-6 * max(step[-1], 1)
+    assert 0.9 < paths.v_log[i, 12] / ag.states[i, 12, 3] < 1.1
+    # inside the span: central differences, as before
+    assert np.isclose(paths.v_log[i, 30], (step[17] + step[18]) / 2)
+    # the acceleration at the first step is no spike from the zero speed before it
+    assert abs(paths.a_log[i, 12]) < 10.0
