@@ -73,6 +73,10 @@ def scenes_generate(
     workers: Annotated[int, typer.Option(
         "--workers", min=0, help="Worker processes (0: one per CPU core, up to 8). Scenes are "
                                  "identical whatever the number.")] = 0,
+    duration: Annotated[float, typer.Option(
+        "--duration", help="Scene length in seconds (at least 8.5; b2d-lite's scenes are 24 s, "
+                           "so --duration 24 with other seeds builds another held-out suite "
+                           "for `maple eval --suite dir:PATH`).")] = 15.0,
 ) -> None:
     """Generate N scenes with the built-in scenario generator and print their summary."""
     from maple.scene.generator import generate_scenes, list_scenario_types
@@ -88,6 +92,11 @@ def scenes_generate(
         if t not in valid:
             raise MapleInputError(f"unknown scenario type {t!r}; valid types: {', '.join(valid)}",
                                   field="--types")
+    from maple.scene.generator import MIN_DURATION_S
+
+    if not (MIN_DURATION_S <= duration <= 600.0):  # NaN fails too
+        raise MapleInputError(f"scene duration must be {MIN_DURATION_S} to 600 s, got {duration}",
+                              field="--duration")
     if workers == 0:
         workers = 1 if n < 16 else max(1, min(8, os.cpu_count() or 1))
     out.mkdir(parents=True, exist_ok=True)
@@ -95,7 +104,8 @@ def scenes_generate(
     raw = {"collisions": 0, "red_light_runs": 0, "stop_sign_violations": 0}
     final = dict(raw)
     redrawn = 0
-    stream = generate_scenes(chosen, n, seed, workers=workers, with_report=True)
+    stream = generate_scenes(chosen, n, seed, workers=workers, with_report=True,
+                             duration_s=duration)
     for scene, report in _progress(stream, n, "generate"):
         save_scene(scene, _scene_path(out, scene.meta.scene_id, fmt))
         summaries.append(scene_summary(scene, _roles(scene)))

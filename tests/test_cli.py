@@ -64,6 +64,19 @@ def test_generate_unknown_type_lists_valid_ones(tmp_path) -> None:
     assert "Nope" in r.stderr and "HighwayCutIn" in r.stderr and "Traceback" not in r.stderr
 
 
+def test_generate_duration_sets_the_scene_length(tmp_path) -> None:
+    out = tmp_path / "long"
+    r = run("scenes", "generate", "--types", "HighwayCutIn", "--n", "1", "--duration", "24",
+            "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    scene = load_scene(next(out.glob("*.json.gz")))
+    assert scene.agents.num_steps == 241  # 24 s at 10 Hz, both ends
+    for bad in ("3", "nan", "1e6"):
+        r = run("scenes", "generate", "--n", "1", "--duration", bad, "--out", str(tmp_path / bad))
+        assert r.returncode == 2 and "--duration" in r.stderr and "Traceback" not in r.stderr
+        assert not (tmp_path / bad).exists()
+
+
 @pytest.mark.slow
 def test_generate_then_info(tmp_path) -> None:
     out = tmp_path / "scenes"
