@@ -36,6 +36,9 @@ def eval_command(
         "--log-rerun", help="Record every closed-loop step (sim_time timeline) to "
                             "<out>/eval.rrd.")] = False,
     threads: Annotated[int, typer.Option(help="torch threads per worker.")] = 1,
+    ego_mode: Annotated[str, typer.Option(
+        "--ego-mode", help="MAPLE's ego planner mode: from the navigation command, or chosen "
+                           "by the mode scorer that RL trains.")] = "command",
 ) -> None:
     """Drive every route of a suite in closed loop and print DS, SR, efficiency, comfort,
     multi-ability and open-loop L2 in the paper's layout."""
@@ -45,7 +48,7 @@ def eval_command(
     from maple.eval.suites import get_suite
 
     spec = PolicySpec(policy, str(checkpoint) if checkpoint else None, agents,
-                      replan_hz).check()
+                      replan_hz, ego_mode).check()
     if checkpoint is not None:
         if not checkpoint.exists():
             raise MapleInputError("no such checkpoint", source=checkpoint)

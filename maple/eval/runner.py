@@ -49,6 +49,9 @@ class PolicySpec:
     checkpoint: str | None = None
     agents: str = "reactive"
     replan_hz: float = 2.0
+    ego_mode: str = "command"
+    """The MAPLE ego planner's mode: from the navigation ``command`` or the (RL-trained)
+    mode ``scorer``."""
 
     def check(self) -> PolicySpec:
         if self.kind not in POLICIES:
@@ -59,6 +62,9 @@ class PolicySpec:
         if self.agents not in ("reactive", "log"):
             raise MapleInputError(f"agents must be 'reactive' or 'log', got {self.agents!r}",
                                   field="--agents")
+        if self.ego_mode not in ("command", "scorer"):
+            raise MapleInputError(f"ego mode must be 'command' or 'scorer', got "
+                                  f"{self.ego_mode!r}", field="--ego-mode")
         if not (self.replan_hz > 0 and self.replan_hz <= 10):
             raise MapleInputError(f"replan rate must be in (0, 10] Hz, got {self.replan_hz}",
                                   field="--replan-hz")
@@ -71,7 +77,7 @@ class PolicySpec:
             return ConstantVelocityPolicy()
         from maple.eval.policies import MaplePolicy
 
-        return MaplePolicy.from_checkpoint(self.checkpoint)
+        return MaplePolicy.from_checkpoint(self.checkpoint, ego_mode=self.ego_mode)
 
 
 @dataclass

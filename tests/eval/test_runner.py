@@ -118,6 +118,24 @@ def test_policy_spec_errors():
         PolicySpec("oracle").check()
     with pytest.raises(MapleInputError, match="replan"):
         PolicySpec("cv", replan_hz=0).check()
+    with pytest.raises(MapleInputError, match="ego mode") as e:
+        PolicySpec("maple", "m.json", ego_mode="random").check()
+    assert e.value.field == "--ego-mode"
+
+
+def test_maple_eval_ego_mode_reaches_the_policy(tmp_path):
+    """``--ego-mode scorer`` builds the MAPLE policy with the mode scorer (what RL trains)."""
+    from maple.configio import config_to_dict
+    from maple.model import MapleModel
+    from maple.train.checkpoint import save_checkpoint
+    from tests.train.test_trainer import tiny_config
+
+    cfg = tiny_config(tmp_path)
+    ckpt = save_checkpoint(tmp_path / "run" / "model", MapleModel(cfg.model, cfg.sample)
+                           .state_dict(), None, {"config": config_to_dict(cfg)})
+    for mode in ("command", "scorer"):
+        pol = PolicySpec("maple", str(ckpt), ego_mode=mode).check().build()
+        assert pol.ego_mode == mode
 
 
 @pytest.mark.slow
@@ -154,7 +172,9 @@ def test_maple_eval_cli_bad_input(tmp_path):
     for args, what in ((["--policy", "maple"], "--checkpoint"),
                        (["--policy", "maple", "--checkpoint", str(bad)], "model.json"),
                        (["--policy", "cv", "--suite", "nope"], "unknown suite"),
-                       (["--policy", "cv", "--workers", "0", "--suite", "smoke"], "workers")):
+                       (["--policy", "cv", "--workers", "0", "--suite", "smoke"], "workers"),
+                       (["--policy", "cv", "--ego-mode", "best", "--suite", "smoke"],
+                        "--ego-mode")):
         r = subprocess.run([str(BIN / "maple"), "eval", *args], capture_output=True, text=True,
                            timeout=120)
         assert r.returncode == 2, (args, r.stderr[-1500:])
