@@ -66,6 +66,17 @@ class StepCache:
         return self.prefix.length
 
 
+def full_sequence_mask(pmask: Tensor, amask: Tensor) -> Tensor:
+    """The attention mask (B, 1, L + A, L + A) of ``[prefix | agents]`` in one pass, the
+    reference of a cached step: the prefix causal, the agents attending to the prefix and to
+    each other; padded keys (``pmask`` (B, L), ``amask`` (B, A) False) are never attended."""
+    L, A = pmask.shape[1], amask.shape[1]
+    allowed = torch.ones(L + A, L + A, dtype=torch.bool, device=pmask.device).tril()
+    allowed[L:, L:] = True
+    keymask = torch.cat([pmask, amask], 1)
+    return (allowed[None] & keymask[:, None, :])[:, None]
+
+
 class Block(nn.Module):
     """Pre-norm transformer block with multi-head self-attention (optionally against a cached
     prefix) and a GELU MLP."""
@@ -172,12 +183,8 @@ class CompactBackbone(nn.Module):
         """Reference without a cache: the whole sequence ``[prefix | agents]`` re-encoded
         (prefix causal, agents attending to the prefix and to each other); returns the agent
         outputs. Equals ``step(agents, amask, encode_prefix(prefix, pmask)[1])``."""
-        L, A = prefix.shape[1], agents.shape[1]
-        n = L + A
-        allowed = torch.ones(n, n, dtype=torch.bool, device=prefix.device).tril()
-        allowed[L:, L:] = True
-        keymask = torch.cat([pmask, amask], 1)
-        allowed = (allowed[None] & keymask[:, None, :])[:, None]
+        L = prefix.shape[1]
+        allowed = full_sequence_mask(pmask, amask)
         x = torch.cat([prefix, agents], 1)
         for blk in self.blocks:
             x, _, _ = blk(x, allowed)
@@ -278,12 +285,8 @@ class Qwen2Backbone(nn.Module):
     def full(self, prefix: Tensor, pmask: Tensor, agents: Tensor, amask: Tensor) -> Tensor:
         """Reference without a cache: ``[prefix | agents]`` through the LLM in one call (prefix
         causal, agents attending to the prefix and to each other, as in :meth:`step`)."""
-        L, A = prefix.shape[1], agents.shape[1]
-        n = L + A
-        allowed = torch.ones(n, n, dtype=torch.bool, device=prefix.device).tril()
-        allowed[L:, L:] = True
-        keymask = torch.cat([pmask, amask], 1)
-        allowed = (allowed[None] & keymask[:, None, :])[:, None]
+        L = prefix.shape[1]
+        allowed = full_sequence_mask(pmask, amask)
         o = self.llm(inputs_embeds=self.inp(torch.cat([prefix, agents], 1)),
                      attention_mask=self._additive(allowed))
         return self.out(o.last_hidden_state[:, L:])
