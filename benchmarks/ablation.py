@@ -1,6 +1,6 @@
 """The paper's ablation rows that apply at this scale, trained and evaluated in closed loop:
 
-    .venv/bin/python benchmarks/ablation.py [--out runs/ablation] [--config configs/tiny.toml]
+    .venv/bin/python benchmarks/ablation.py [--out runs/ablation] [--config configs/cpu.toml]
         [--suite b2d-lite] [--limit N] [--workers 2] [--set KEY=VALUE ...] [--rows a,b,...]
 
 Rows (``--rows`` picks some by key):
@@ -10,8 +10,10 @@ Rows (``--rows`` picks some by key):
 - ``rl``: rollout SFT + GRPO (the config's N_R reactive agents, multi-planner, diversity on),
   from ``sft``'s checkpoint;
 - ``single``: one behaviour planner for every reactive agent, SFT + RL;
-- ``nodiv``: RL without the diversity reward (``reward.w_diversity = 0``), from ``sft``'s
-  checkpoint;
+- ``nodiv``: RL without the diversity reward (``reward.w_diversity = 0``: G + r), from
+  ``sft``'s checkpoint;
+- ``g``: RL with the global reward alone (``w_vehicle = w_diversity = 0``), from ``sft``'s
+  checkpoint (with ``nodiv`` and ``rl``: the reward terms switched on in turn, G, + r, + D);
 - ``nr0`` / ``nr2``: 0 or 2 reactive agents, SFT + RL.
 
 Every row runs the real entry points (``maple train`` then ``maple eval``) in subprocesses,
@@ -36,7 +38,9 @@ ROWS: dict[str, tuple[str, list[str], str]] = {
     "sft": ("rollout SFT", [], "sft"),
     "rl": ("rollout SFT + RL", [], "rl-from-sft"),
     "single": ("single planner, SFT + RL", ["model.num_planners=1"], "rl"),
-    "nodiv": ("SFT + RL without the diversity reward", ["reward.w_diversity=0"], "rl-from-sft"),
+    "g": ("SFT + RL, global reward G only", ["reward.w_vehicle=0", "reward.w_diversity=0"],
+          "rl-from-sft"),
+    "nodiv": ("SFT + RL, G + r (no diversity reward)", ["reward.w_diversity=0"], "rl-from-sft"),
     "nr0": ("0 reactive agents, SFT + RL", ["sample.num_reactive=0"], "rl"),
     "nr2": ("2 reactive agents, SFT + RL", ["sample.num_reactive=2"], "rl"),
 }
@@ -64,7 +68,7 @@ def train(out: Path, name: str, config: str, sets: list[str], stage: str,
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default="runs/ablation")
-    ap.add_argument("--config", default="configs/tiny.toml")
+    ap.add_argument("--config", default="configs/cpu.toml")
     ap.add_argument("--suite", default="b2d-lite")
     ap.add_argument("--limit", type=int, default=None, help="routes of the suite")
     ap.add_argument("--workers", type=int, default=2)

@@ -1,63 +1,171 @@
-"""Learning check: train the tiny preset through pretrain -> SFT -> RL on generated scenes and
-evaluate on held-out seeds after each stage.
+"""Learning check (issue 11): train a preset through pretrain -> SFT -> RL on generated scenes,
+then measure each stage's checkpoint on held-out windows and, with ``--closed-loop``, on the
+full b2d-lite suite in closed loop.
 
-    .venv/bin/python benchmarks/learning.py [--set key=value ...] [--out runs/learning]
+    .venv/bin/python benchmarks/learning.py [--config configs/cpu.toml] [--out runs]
+        [--set key=value ...] [--closed-loop] [--workers 2]
 
-Goals (issue 3), reported as measured whatever they turn out to be:
-- after SFT, the ego's open-loop ADE over 3 s is at most 0.6x the constant-velocity baseline's;
-- after RL, the mean total return on held-out scenes is higher than after SFT, and the rollout
-  collision rate is not higher (both with the RL policy: sampled latents, the ego mode scorer
-  and the planner selector, 4 rollouts per scene; the greedy figures are printed too).
+Held-out figures per stage (greedy rollouts: prior-mean latents, the navigation command's ego
+mode, background on the motion head; windows of scenes with seeds from 1,000,000):
+
+- ``ego_ade`` / ``cv_ade``: the ego's open-loop ADE over 3 s at frame 0, and constant
+  velocity's;
+- ``react_drivable``: share of the reactive agents' rollout steps inside the lane area of the
+  sample's map segments (the rewards' drivable-compliance test); goal >= 0.95;
+- ``ego_progress_ratio``: the ego's path length over the rollout divided by the logged
+  expert's over the same frames, summed over windows; goal within 0.75..1.25;
+- ``collision_rate`` and ``log_collision_rate``: the share of windows where a controlled agent
+  collides in the rollout, and in the log (the same contact test on the logged states).
+
+Closed loop (``--closed-loop``): ``maple eval --suite b2d-lite`` on the SFT and RL checkpoints;
+DS, SR and the collision count per route next to constant velocity's. Everything is printed
+and written to ``<run>/learning.json``; training resumes when its checkpoints exist.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
-from maple.train.trainer import load_train_config, train
+import torch
+
+BIN = Path(sys.executable).parent
+
+
+def held_out_figures(checkpoint: str, windows: int = 192, seed: int = 1_000_000,
+                     scenes: int = 56) -> dict[str, float]:
+    """The held-out rollout figures of one checkpoint (module docstring)."""
+    from maple.data.dataset import SceneWindowDataset, collate
+    from maple.rewards import DESCRIPTOR_NAMES, RewardConfig, agent_contacts
+    from maple.rollout import rollout
+    from maple.scene.generator import generate_scenes
+    from maple.train.trainer import load_model
+
+    model, cfg = load_model(checkpoint)
+    held = generate_scenes(None, scenes, seed, workers=1)
+    ds = SceneWindowDataset(held, cfg.sample, window_step=10)
+    idx = list(range(0, len(ds), max(1, len(ds) // windows)))[:windows]
+    drv = DESCRIPTOR_NAMES.index("drivable_compliance")
+    acc = {"ade": 0.0, "cv": 0.0, "wp": 0.0, "drv": 0.0, "drv_n": 0.0, "prog": 0.0,
+           "log_prog": 0.0, "col": 0.0, "log_col": 0.0, "n": 0.0}
+    with torch.inference_mode():
+        for i in range(0, len(idx), 32):
+            b = collate([ds[j] for j in idx[i:i + 32]])
+            tr = rollout(model, b, policy="greedy", rewards=True, aux=False)
+            fut, fv = b.future[:, 0, 0, :, :2], b.future_valid[:, 0, 0].float()
+            W = fut.shape[1]
+            t = torch.arange(1, W + 1) * (b.waypoint_stride[:, None].float() * 0.1)
+            v = b.perceived[:, 0, 4:5]
+            cv = torch.stack([v * t, torch.zeros_like(t)], -1)
+            acc["ade"] += float(((tr.plans[:, 0, 0] - fut).norm(dim=-1) * fv).sum())
+            acc["cv"] += float(((cv - fut).norm(dim=-1) * fv).sum())
+            acc["wp"] += float(fv.sum())
+            d = tr.rewards.descriptor[:, 1:, drv]
+            dv = tr.rewards.descriptor_valid[:, 1:, drv]
+            acc["drv"] += float((d * dv).sum())
+            acc["drv_n"] += float(dv.sum())
+            R = tr.horizon + 1
+            ego = tr.states[:, 0, :, :2]
+            lv = b.rollout_valid[:, 0, :R]
+            log = b.rollout[:, 0, :R, :2]
+            step_ok = (lv[:, 1:] & lv[:, :-1]).float()
+            acc["prog"] += float(((ego[:, 1:] - ego[:, :-1]).norm(dim=-1) * step_ok).sum())
+            acc["log_prog"] += float(((log[:, 1:] - log[:, :-1]).norm(dim=-1) * step_ok).sum())
+            acc["col"] += float(tr.rewards.as_metrics()["rollout/collision_rate"]) * b.batch_size
+            Nc = tr.num_controlled
+            logged = b.rollout[:, :, :R]
+            rc = RewardConfig()
+            col, _ = agent_contacts(logged, b.rollout_valid[:, :, :R], b.size,
+                                    horizon=rc.ttc_horizon, step=rc.ttc_step,
+                                    tol=rc.collision_tol)
+            acc["log_col"] += float(col[:, :Nc, 1:].any(-1).any(-1).float().sum())
+            acc["n"] += b.batch_size
+    n = max(acc["n"], 1.0)
+    return {"windows": int(acc["n"]), "ego_ade": acc["ade"] / max(acc["wp"], 1.0),
+            "cv_ade": acc["cv"] / max(acc["wp"], 1.0),
+            "react_drivable": acc["drv"] / max(acc["drv_n"], 1.0),
+            "ego_progress_ratio": acc["prog"] / max(acc["log_prog"], 1e-6),
+            "collision_rate": acc["col"] / n, "log_collision_rate": acc["log_col"] / n}
+
+
+def closed_loop(checkpoint: str | None, out: Path, workers: int, policy: str = "maple"
+                ) -> dict[str, float]:
+    """``maple eval --suite b2d-lite`` (resumed: an existing results.json is read back)."""
+    res = out / "results.json"
+    if not res.exists():
+        cmd = [str(BIN / "maple"), "eval", "--suite", "b2d-lite", "--workers", str(workers),
+               "--out", str(out), "--policy", policy]
+        if checkpoint:
+            cmd += ["--checkpoint", checkpoint]
+        print("$", " ".join(cmd), flush=True)
+        if subprocess.run(cmd).returncode != 0:
+            sys.exit(f"error: maple eval failed for {checkpoint or policy}")
+    doc = json.loads(res.read_text())
+    s = doc["summary"]
+    n = max(s["closed_loop/num_routes"], 1.0)
+    cols = sum(s.get(f"infractions/collision_{k}", 0.0) for k in ("vehicle", "pedestrian",
+                                                                 "static"))
+    return {"ds": s["closed_loop/driving_score"], "sr": s["closed_loop/success_rate"],
+            "rc": s["closed_loop/route_completion"], "collisions_per_route": cols / n,
+            "timeouts": s.get("termination/timeout", 0.0), "seconds": doc.get("seconds")}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--config", default="configs/tiny.toml")
+    ap.add_argument("--config", default="configs/cpu.toml")
     ap.add_argument("--set", dest="overrides", action="append", default=[])
     ap.add_argument("--out", default="runs", help="folder of the run folder 'learning'")
+    ap.add_argument("--name", default="learning")
+    ap.add_argument("--closed-loop", action="store_true", help="also run b2d-lite per stage")
+    ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
-    cfg = load_train_config(args.config, [f"out_dir={args.out}", "name=learning",
+    from maple.train.trainer import load_train_config, train
+
+    cfg = load_train_config(args.config, [f"out_dir={args.out}", f"name={args.name}",
                                           *args.overrides])
     t0 = time.perf_counter()
     summary = train(cfg, "all", resume=True)
     wall = time.perf_counter() - t0
-    ev = {st: e.get("eval", {}) for st, e in summary["stages"].items()}
-    sft, rl = ev.get("sft", {}), ev.get("rl", {})
-    rows = []
-    for st in ("pretrain", "sft", "rl"):
-        e = ev.get(st, {})
-        if not e:
-            continue
-        rows.append(f"{st:9s} ego ADE {e['eval/ego_ade']:6.2f} m (CV {e['eval/cv_ade']:.2f}, "
-                    f"ratio {e['eval/ade_ratio_vs_cv']:.2f}) | return greedy "
-                    f"{e['eval/reward/total']:8.2f} sampled {e['eval_sample/reward/total']:8.2f} "
-                    f"| collisions greedy {e['eval/rollout/collision_rate']:.3f} sampled "
-                    f"{e['eval_sample/rollout/collision_rate']:.3f}")
-    print("\n".join(rows))
-    goals = {}
-    if sft:
-        goals["sft_ade_ratio_le_0.6"] = sft["eval/ade_ratio_vs_cv"] <= 0.6
-    if sft and rl:
-        goals["rl_return_gt_sft"] = (rl["eval_sample/reward/total"]
-                                     > sft["eval_sample/reward/total"])
-        goals["rl_collisions_not_higher"] = (rl["eval_sample/rollout/collision_rate"]
-                                             <= sft["eval_sample/rollout/collision_rate"])
+    run_dir = Path(cfg.run_dir)
+    stages = {st: e["checkpoint"] for st, e in summary["stages"].items()}
+    rows: dict[str, dict] = {}
+    for st, ck in stages.items():
+        rows[st] = held_out_figures(ck)
+        if args.closed_loop and st != "pretrain":  # an unplanned ego: nothing to learn from
+            rows[st].update(closed_loop(ck, run_dir / "eval" / st, args.workers))
+    if args.closed_loop:
+        rows["cv"] = closed_loop(None, run_dir / "eval" / "cv", args.workers, policy="cv")
+    for st, r in rows.items():
+        print(st, " ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}"
+                           for k, v in r.items()))
+    goals: dict[str, bool] = {}
+    last = rows.get("rl") or rows.get("sft")
+    if last:
+        goals["react_drivable_ge_0.95"] = last["react_drivable"] >= 0.95
+        goals["ego_progress_within_25pct"] = abs(last["ego_progress_ratio"] - 1.0) <= 0.25
+    if args.closed_loop and "rl" in rows and "sft" in rows:
+        rl, sft, cv = rows["rl"], rows["sft"], rows["cv"]
+        goals["ds_ge_80"] = rl["ds"] >= 80
+        goals["beats_cv_by_15"] = rl["ds"] >= cv["ds"] + 15
+        goals["rl_ge_sft_plus_2"] = rl["ds"] >= sft["ds"] + 2
+        goals["rl_sr_not_lower"] = rl["sr"] >= sft["sr"]
+        goals["rl_collisions_not_higher"] = (rl["collisions_per_route"]
+                                             <= sft["collisions_per_route"])
     for k, ok in goals.items():
         print(f"{k:28s} {'PASS' if ok else 'MISS'}")
-    print(f"wall time {wall:.0f} s")
+    print(f"training wall time {wall:.0f} s (0 when resumed from finished checkpoints)")
     out = {"bench": "learning", "config": args.config, "overrides": args.overrides,
-           "wall_s": round(wall, 1), "goals": goals, "eval": ev}
-    Path(cfg.run_dir, "learning.json").write_text(json.dumps(out, indent=2))
+           "train_wall_s": round(wall, 1), "load_avg": os.getloadavg(), "goals": goals,
+           "rows": rows}
+    path = run_dir / "learning.json"
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(out, indent=2))
+    os.replace(tmp, path)
     print(json.dumps(out))
 
 

@@ -316,6 +316,7 @@ class FrameSetup:
     u: Tensor | float
     step_s: Tensor | float
     generator: torch.Generator | None
+    prior_plans: bool = False  # teacher: also decode the prior means (plans_prior)
 
 
 def decode_frame(model, fs: FrameSetup, z: Tensor, states: Tensor, commands: Tensor,
@@ -374,6 +375,14 @@ def decode_frame(model, fs: FrameSetup, z: Tensor, states: Tensor, commands: Ten
     else:
         ego_plan = ego_all.gather(1, mode[:, None, None, None].expand(-1, 1, *ego_all.shape[2:]))
     plans = torch.cat([ego_plan, r_plan], 1)  # (N, Nc, W, 2)
+    plans_prior = None
+    if fs.prior_plans and latents is None:  # what inference drives: the prior means decoded
+        pp = pool(z[:, :Nc], fs.rows, None, None, "prior_mean", None, cfg.pos_scale,
+                  base=base[:, :Nc], gru=fs.gru, ego_mode=mode)
+        wpp = from_local(pp.rows_traj, pose[:, slot], (cs[0][:, slot], cs[1][:, slot]))
+        ego_pp = wpp[:, :E] if E == 1 else wpp[:, :E].gather(
+            1, mode[:, None, None, None].expand(-1, 1, *wpp.shape[2:]))
+        plans_prior = torch.cat([ego_pp, wpp[:, E:]], 1)
     if fs.policy == "sample":
         logp = po.logp_z[:, 0] + (po.logp_z[:, 1:] * fs.mask[:, 1:Nc]).sum(-1)
     else:
@@ -389,7 +398,7 @@ def decode_frame(model, fs: FrameSetup, z: Tensor, states: Tensor, commands: Ten
         "ego_mode": mode, "mode_logits": mlog, "mu_p": po.mu_p, "ls_p": po.logsig_p,
         "mu_q": po.mu_q, "ls_q": po.logsig_q, "latents": po.z, "motion": mot,
         "motion_logits": mot_logits, "motion_mode": mot_mode, "logp": logp,
-        "logp_mode": logp_mode,
+        "logp_mode": logp_mode, "plans_prior": plans_prior,
     }
     if not advance_next:  # the last frame: nothing follows it
         return out
@@ -435,6 +444,8 @@ def rollout(
     compiled: bool = False,
     context=None,
     aux: bool = True,
+    score_planners: bool = False,
+    prior_plans: bool = False,
 ) -> RolloutTrace:
     """Rolls ``batch`` forward ``horizon`` steps (default: the batch's T) in latent space.
 
@@ -463,6 +474,11 @@ def rollout(
     ``context``: the batch's :meth:`MapleModel.encode` when the caller already has it (two
     rollouts of one batch share one prefix encoding); ``aux``: also run the perception heads on
     the context (the trace's ``aux``; pretraining's losses need them, later stages do not).
+    ``score_planners``: compute the selector's logits at frame 0 (``selector_logits``) without
+    letting them choose (SFT supervises the selector towards the behaviour assignment).
+    ``prior_plans``: with ``policy="teacher"``, also decode every controlled agent's prior
+    mean latent (what the greedy policy drives) at every frame, into ``aux["plans_prior"]``
+    (N, Nc, R, W, 2) ego frame; the rollout itself advances on the posterior plans.
     """
     T = batch.rollout_steps.shape[1] - 1 if horizon is None else int(horizon)
     if T < 0 or T > batch.rollout_steps.shape[1] - 1:
@@ -510,6 +526,7 @@ def rollout(
     scorer_rows = _row_flags(ego_mode if torch.is_tensor(ego_mode) else ego_mode == "scorer",
                              N, G, dev)
     pending_select = bool(sel_rows.any()) and NR > 0  # nothing to choose without reactive slots
+    pending_score = score_planners and not pending_select and NR > 0
     if planner_override is not None:
         po = planner_override.to(dev)
         po = po if po.shape[0] == N else _rep(po, G)
@@ -523,7 +540,7 @@ def rollout(
         gru=model.planner_pool.gru_weights(), map_tokens=map_tokens,
         map_keys=model.state_head.map_keys(map_tokens), map_mask=map_mask, mask=mask,
         static=static, wp=wp, u=_uniform(stride / wstride), step_s=_uniform(step_s),
-        generator=generator)
+        generator=generator, prior_plans=prior_plans and policy == "teacher")
     transition, decode = model.transition, decode_frame
     if compiled:
         from maple.compile import compiled_frame
@@ -549,6 +566,9 @@ def rollout(
                                          torch.where(mask[:, 1:Nc], choice + 1, -1),
                                          planner[:, 1:])
             pending_select = False
+        elif pending_score:
+            selector_logits = model.selector(z[:, 1:Nc])  # (N, NR, NP): scored, not used
+            pending_score = False
         if fs.rows is None:
             pid = torch.cat([planner[:, :1], planner[:, 1:].clamp(min=1)], 1)
             fs.rows = model.planner_pool.rows(pid, all_ego_modes=ego_modes == "all")
@@ -575,6 +595,8 @@ def rollout(
         states, valid, x = out["next_states"], out["next_valid"], out["next_x"]
 
     st = lambda k, dim=1: torch.stack(rec[k], dim)  # noqa: E731
+    if "plans_prior" in rec:
+        aux_out = {**aux_out, "plans_prior": st("plans_prior", 2)}
     states_all = st("states", 2)
     valid_all = st("valid", 2)
     size = rep(batch.size)
@@ -633,10 +655,10 @@ def trace_rewards(trace: RolloutTrace, batch: Batch, cfg: RewardConfig | None = 
 def model_default_planner(batch: Batch, num_planners: int) -> Tensor:
     """Pool ids (B, N_R) of the reactive slots: the scene's planner override where set (an
     agent's ``planner`` p >= 0 is behaviour planner p, pool id ``1 + p mod N_P``), else the
-    behaviour category's planner (:func:`maple.model.default_planner`)."""
+    behaviour category's and type's planner (:func:`maple.model.default_planner`)."""
     from maple.model.maple import default_planner
 
     sl = batch.reactive_slots
-    beh = default_planner(batch.behavior[:, sl], num_planners)
+    beh = default_planner(batch.behavior[:, sl], num_planners, batch.types[:, sl])
     own = batch.planner[:, sl]
     return torch.where(own >= 0, 1 + own.clamp(min=0) % num_planners, beh)

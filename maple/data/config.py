@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 SCENE_HZ = 10.0  # scene step rate (maple.scene.types.DT = 0.1 s)
 
@@ -71,6 +72,10 @@ class SampleConfig:
     """Lane segments with a point within this distance of the ego (metres) are candidates."""
     max_edge_segments: int = 32
     """Road-edge pieces kept per sample (nearest first)."""
+    route_source: Literal["lanes", "driven"] = "lanes"
+    """The ego route the model is given: the centrelines of the route lanes (a route
+    planner's lane-level route, as Bench2Drive gives) or, privileged, ``"driven"``: the scene's
+    route polyline, which is the path the logged expert drove (it tells where to swerve)."""
     route_points: int = 64
     """Points of every reference route polyline (ego and reactive agents)."""
     route_spacing: float = 3.0
@@ -117,6 +122,7 @@ class SampleConfig:
             "raster_resolution": self.raster_resolution > 0,
             "raster_ego_row_fraction": 0.0 <= self.raster_ego_row_fraction <= 1.0,
             "rates_hz": len(self.rates_hz) >= 1,
+            "route_source": self.route_source in ("lanes", "driven"),
         }
         for name, ok in checks.items():
             if not ok:

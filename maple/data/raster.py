@@ -178,9 +178,16 @@ class StaticRaster:
     res: float
 
     @staticmethod
-    def build(scene: Scene, config: SampleConfig) -> StaticRaster:
+    def build(scene: Scene, config: SampleConfig, route: np.ndarray | None = None
+              ) -> StaticRaster:
+        """``route``: the ego route drawn in the route channel (default: the one the model is
+        given, :func:`maple.data.samples.input_route`)."""
+        if route is None:
+            from maple.data.samples import input_route
+
+            route = input_route(scene, config)
         m, res = scene.map, config.raster_resolution
-        pts = [lane.centerline for lane in m.lanes] + [scene.route]
+        pts = [lane.centerline for lane in m.lanes] + [route]
         pts += [p for p in m.road_edges + m.drivable_areas + m.crosswalks if len(p)]
         pts = [p for p in pts if len(p)]
         allp = np.concatenate(pts) if pts else np.zeros((1, 2))
@@ -214,7 +221,7 @@ class StaticRaster:
             put_line(lane.right_boundary, bit["boundary"])
         for edge in m.road_edges:
             put_line(edge, bit["boundary"])
-        put_line(scene.route, bit["route"], half_width=1)
+        put_line(route, bit["route"], half_width=1)
         lane_pos = m.lane_index()
         for li, tl in enumerate(m.traffic_lights[:255]):
             for lid in tl.lane_ids:

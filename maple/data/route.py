@@ -397,3 +397,56 @@ def logged_scene(meta: SceneMeta, scene_map: SceneMap, agents: AgentTracks, ego_
     except SceneFormatError as err:
         raise err.with_source(source) from None
     return scene
+
+
+# --------------------------------------------------------------------------------------------
+# The lane-level route the model is given (SampleConfig.route_source = "lanes")
+
+LATERAL_JOIN = 1.0  # m: a lane starting farther than this from the route's end is a lane change
+
+
+def lane_route(scene_map: SceneMap, route_lanes: list[int]) -> np.ndarray | None:
+    """The ego's route as a route planner gives it: the centrelines of ``route_lanes`` in
+    order, as one polyline (K, 2) thinned to :data:`ROUTE_SPACING`; None when fewer than one
+    known lane remains.
+
+    A lane that continues the previous one (its start within :data:`LATERAL_JOIN` of the
+    route's end) is appended. A lane beside the previous one (a lane change) takes over at
+    the middle of the stretch the two lanes run side by side: the route leaves the previous
+    centreline there and joins the new one at its nearest point. Where the ego changed lanes
+    is not used (that would tell the model where the logged expert swerved), only the lanes.
+    """
+    by_id = {ln.id: ln for ln in scene_map.lanes}
+    lanes = [by_id[i] for i in route_lanes if i in by_id]
+    if not lanes:
+        return None
+    from maple.data.mapindex import arclength, interp_polyline, project_point
+
+    pieces: list[np.ndarray] = [np.asarray(lanes[0].centerline, float)]
+    for ln in lanes[1:]:
+        cl = np.asarray(ln.centerline, float)
+        if len(cl) < 2:
+            continue
+        prev = pieces[-1]
+        if np.hypot(*(cl[0] - prev[-1])) <= LATERAL_JOIN or len(prev) < 2:
+            pieces.append(cl)
+            continue
+        # side by side: the stretch of prev that cl covers, switched at its middle
+        cum = arclength(prev)
+        s0 = project_point(prev, cl[0], cum)[0]
+        s1 = project_point(prev, cl[-1], cum)[0]
+        s_mid = 0.5 * (s0 + s1)
+        if s1 - s0 < 1e-3:  # no overlap: join the new lane at its start
+            pieces.append(cl)
+            continue
+        cut = interp_polyline(prev, np.array([s_mid]), cum)[0]
+        keep = prev[cum < s_mid]
+        pieces[-1] = np.concatenate([keep, cut[None]], 0) if len(keep) else cut[None]
+        ccum = arclength(cl)
+        sj = project_point(cl, cut, ccum)[0]
+        pieces.append(np.concatenate([interp_polyline(cl, np.array([sj]), ccum),
+                                      cl[ccum > sj]], 0))
+    pts = dedupe_points(np.concatenate(pieces, 0))
+    if len(pts) < 2:
+        return None
+    return thin_polyline(pts)

@@ -62,8 +62,8 @@ class Sample:
     Ego and controlled agents: ``history_poses`` (H, 3) [x, y, yaw] of the ego at the history
     frames; ``commands`` (R,) int64 :class:`Command` per rollout frame; ``route`` (Q, 2) the ego
     route from its position at t; ``ref_route`` (1 + N_R, Q, 2) reference routes of ego and
-    reactive slots (ego: the scene route; reactive: own logged path from t, extended straight
-    along its final heading), ``ref_route_mask`` (1 + N_R,).
+    reactive slots (ego: the input route, :func:`input_route`; reactive: own logged path from
+    t, extended straight along its final heading), ``ref_route_mask`` (1 + N_R,).
     Map: ``map_points``, ``map_left``, ``map_right`` (M, P, 2) float32 centerline and boundaries
     (boundaries copy the centerline where ``map_has_bounds`` is False); ``map_mask``,
     ``map_has_bounds``, ``map_intersection``, ``map_stop_sign``, ``map_in_raster`` (M,) bool;
@@ -230,20 +230,23 @@ def _check(ok: bool, message: str) -> None:
 @dataclass
 class SceneCache:
     """What a scene's samples share: the map index, the static raster (None until a config
-    renders rasters) and the cumulative arc length of ``scene.route``."""
+    renders rasters), the ego route the model is given (:func:`input_route`) and its
+    cumulative arc length."""
 
     index: MapIndex
     static: StaticRaster | None
-    route_cum: np.ndarray  # cumulative arc length of scene.route
+    route_cum: np.ndarray  # cumulative arc length of route
+    route: np.ndarray  # (K, 2) world frame: the model's ego route
 
     @staticmethod
     def build(scene: Scene, config: SampleConfig, raster: bool | None = None) -> SceneCache:
         """A new (uncached) entry for ``scene``; with ``raster`` (default
         ``config.render_raster``) the static raster too."""
         want_raster = config.render_raster if raster is None else raster
+        route = input_route(scene, config)
         return SceneCache(MapIndex.build(scene.map, config, scene.num_steps),
-                          StaticRaster.build(scene, config) if want_raster else None,
-                          arclength(scene.route))
+                          StaticRaster.build(scene, config, route) if want_raster else None,
+                          arclength(route), route)
 
     def for_scene(self, scene: Scene) -> SceneCache:
         """This entry for another scene with the same map geometry, traffic-light placement
@@ -251,7 +254,7 @@ class SceneCache:
         input at each replan): the map index takes ``scene``'s light states, the rest is
         shared. Equal to building an entry for ``scene`` from scratch."""
         return SceneCache(self.index.with_lights(scene.map, scene.num_steps), self.static,
-                          self.route_cum)
+                          self.route_cum, self.route)
 
 
 _CACHE: dict[tuple, tuple[weakref.ref, SceneCache]] = {}
@@ -260,7 +263,8 @@ _CACHE_MAX = 512
 
 def _cache_key(config: SampleConfig) -> tuple:
     return (config.segment_length, config.segment_points, config.lane_match_distance,
-            config.lane_match_heading, config.raster_resolution, config.light_zone_length)
+            config.lane_match_heading, config.raster_resolution, config.light_zone_length,
+            config.route_source)
 
 
 def scene_cache(scene: Scene, config: SampleConfig, raster: bool | None = None) -> SceneCache:
@@ -276,8 +280,24 @@ def scene_cache(scene: Scene, config: SampleConfig, raster: bool | None = None) 
         entry = SceneCache.build(scene, config, raster=False)
         _CACHE[key] = (weakref.ref(scene), entry)
     if want_raster and entry.static is None:
-        entry.static = StaticRaster.build(scene, config)
+        entry.static = StaticRaster.build(scene, config, entry.route)
     return entry
+
+
+def input_route(scene: Scene, config: SampleConfig) -> np.ndarray:
+    """The ego route polyline (K, 2), world frame, that the model is given (the route tokens,
+    the raster's route channel, the ego's reference route of the rewards):
+    ``config.route_source == "lanes"`` (default) the centrelines of the scene's route lanes
+    (:func:`maple.data.route.lane_route`), as a route planner gives it, falling back to
+    ``scene.route`` where the route lanes are missing; ``"driven"`` (privileged) the scene's
+    route polyline itself, which in generated and logged scenes is the path the ego drove."""
+    if config.route_source == "lanes":
+        from maple.data.route import lane_route
+
+        pts = lane_route(scene.map, list(scene.route_lanes))
+        if pts is not None:
+            return pts
+    return np.asarray(scene.route, np.float64)
 
 
 # --------------------------------------------------------------------------------------------
@@ -481,10 +501,10 @@ def make_sample(scene: Scene, t: int, config: SampleConfig,
     # routes: ego (scene route, from its projection) and reactive agents (own path)
     nc = config.num_controlled
     ref_route = np.zeros((nc, config.route_points, 2), np.float32)
-    if len(scene.route) >= 2:
-        start = project_point(scene.route, origin, cache.route_cum)[0]
+    if len(cache.route) >= 2:
+        start = project_point(cache.route, origin, cache.route_cum)[0]
         s_q = start + np.arange(config.route_points) * config.route_spacing
-        ref_route[0] = _ego_frame(interp_polyline(scene.route, s_q, cache.route_cum), origin,
+        ref_route[0] = _ego_frame(interp_polyline(cache.route, s_q, cache.route_cum), origin,
                                   yaw0)
     else:
         path = _logged_routes(scene, np.array([ego]), t, t + after, config)[0]

@@ -84,6 +84,20 @@ class LossConfig:
     # --- Eq. sft_loss ---------------------------------------------------------------------
     sft_bg_motion_weight: float = 1.0
     """Weight of the background-agent motion loss in SFT (Eq. sft_loss: 1.0)."""
+    sft_prior_plan_weight: float = 1.0
+    """SFT: weight of the regression term (lambda_mse x L_mse) of the plans decoded from the
+    planners' prior means, the latents the greedy policy drives with in closed loop. Not in
+    the paper: the VAE's decoder is trained on posterior latents, which see the logged future,
+    and a prior mean decoded after SFT alone was barely better than constant velocity (ADE
+    1.55 vs 1.70 m, posterior 0.95 m). 0: off, the paper's form."""
+    sft_scorer_weight: float = 1.0
+    """SFT: cross-entropy of the ego mode scorer towards the ego mode whose decoded plan is
+    closest to the logged future, at every supervised frame (not in the paper's Eq. sft_loss,
+    which leaves the scorer to RL: without it RL starts from a scorer that ignores the
+    navigation command; 0: off, the paper's form)."""
+    sft_selector_weight: float = 1.0
+    """SFT: cross-entropy of the planner selector towards each reactive agent's behaviour
+    planner (:func:`maple.model.default_planner`); same reason, 0: off."""
 
     # --- Eq. grpo_loss -------------------------------------------------------------------
     scale_std: bool = False

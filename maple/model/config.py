@@ -65,6 +65,14 @@ class ModelConfig:
     accel_scale: float = 4.0
     """m/s^2 per unit of the accelerations fed to the network."""
     min_heading_step: float = 0.2
+    behavior_input: bool = False
+    """Privileged (off by default): embed each agent's ground-truth behaviour category in its
+    token. An agent's intention is not observable; the paper's tokens carry type, state and
+    history only. On, it is the input of the models trained before issue 11."""
+    light_input: bool = False
+    """Privileged (off by default): the map tokens carry each lane's light state at the current
+    frame, the very value the traffic-state head is trained to predict. Off, lights reach the
+    model through the raster's light channels (perception), as in the paper."""
     """Rollout: a decoded displacement shorter than this (metres) keeps the previous heading."""
 
     def __post_init__(self) -> None:

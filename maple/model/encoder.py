@@ -96,7 +96,8 @@ class MapEncoder(nn.Module):
         self.scale = cfg.pos_scale
         self.point = mlp(8, D, D)
         self.type_emb = nn.Embedding(max(int(t) for t in LaneType) + 1, D)
-        self.light_emb = nn.Embedding(max(int(s) for s in LightState) + 1, D)
+        self.light_emb = (nn.Embedding(max(int(s) for s in LightState) + 1, D)
+                          if cfg.light_input else None)
         self.flags = nn.Linear(3, D)
         self.out = mlp(D, D, D)
 
@@ -105,7 +106,9 @@ class MapEncoder(nn.Module):
         d = torch.diff(points, dim=-2, append=points[..., -1:, :] * 2 - points[..., -2:-1, :])
         x = torch.cat([points, left, right, d], dim=-1) / self.scale  # (B, M, P, 8)
         h = self.point(x).amax(dim=-2)  # (B, M, D)
-        h = h + self.type_emb(lane_type.clamp(min=0)) + self.light_emb(light.clamp(min=0))
+        h = h + self.type_emb(lane_type.clamp(min=0))
+        if self.light_emb is not None:  # privileged (ModelConfig.light_input)
+            h = h + self.light_emb(light.clamp(min=0))
         h = h + self.flags(flags.float())
         return self.out(h) * mask[..., None]
 
@@ -127,7 +130,8 @@ class TextEncoder(nn.Module):
 
 class AgentEncoder(nn.Module):
     """Track queries: each agent slot's token from its perceived state, history, type, size,
-    role (ego / reactive / background) and behaviour category; and the state embedding that
+    role (ego / reactive / background) and, only with the privileged
+    ``ModelConfig.behavior_input``, behaviour category; and the state embedding that
     feeds decoded states back into the rollout.
 
     DYN features are ``[x, y, cos, sin, speed, accel]`` in the ego frame at t, scaled by
@@ -140,7 +144,8 @@ class AgentEncoder(nn.Module):
         self.state = mlp(6, D, D)  # DYN -> D (shared by the query and the feedback)
         self.hist = mlp(data.history_frames * 7, D, D)
         self.type_emb = nn.Embedding(max(int(t) for t in AgentType) + 1, D)
-        self.behavior_emb = nn.Embedding(max(int(b) for b in Behavior) + 1, D)
+        self.behavior_emb = (nn.Embedding(max(int(b) for b in Behavior) + 1, D)
+                             if cfg.behavior_input else None)  # privileged
         self.role_emb = nn.Embedding(3, D)  # 0 ego, 1 reactive, 2 background
         self.size = nn.Linear(2, D)
         self.feedback = nn.Linear(D, D)
@@ -152,13 +157,16 @@ class AgentEncoder(nn.Module):
         return dyn / self.dyn_scale
 
     def static(self, types: Tensor, behavior: Tensor, size: Tensor, num_reactive: int) -> Tensor:
-        """Per-slot constant embedding (type, behaviour, size, role): ``(B, A, D)``."""
+        """Per-slot constant embedding (type, size, role; the behaviour category only with the
+        privileged ``ModelConfig.behavior_input``): ``(B, A, D)``."""
         A = types.shape[1]
         role = torch.full((A,), 2, dtype=torch.int64, device=types.device)
         role[0] = 0
         role[1:1 + num_reactive] = 1
-        return (self.type_emb(types.clamp(min=0)) + self.behavior_emb(behavior.clamp(min=0))
-                + self.size(size / 5.0) + self.role_emb(role))
+        out = self.type_emb(types.clamp(min=0)) + self.size(size / 5.0) + self.role_emb(role)
+        if self.behavior_emb is not None:
+            out = out + self.behavior_emb(behavior.clamp(min=0))
+        return out
 
     def queries(self, perceived: Tensor, history: Tensor, history_valid: Tensor,
                 static: Tensor) -> Tensor:

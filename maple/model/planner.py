@@ -43,6 +43,11 @@ from torch import Tensor, nn
 
 LatentMode = Literal["posterior", "prior_mean", "prior_sample"]
 
+OUTPUT_INIT_SCALE = 0.01
+"""The decoder's output layer starts at this fraction of the default uniform init, so that an
+untrained planner decodes (nearly) its anchor trajectory, constant velocity: the planning loss
+starts at the anchor's error (m^2), not at that of random offsets of metres per waypoint."""
+
 _GROUPED_MM_OK: dict[tuple[str, torch.dtype], bool] = {}
 
 
@@ -244,6 +249,8 @@ class PlannerPool(nn.Module):
         self.gx = GroupedLinear(n, 2 * latent + 2, 3 * hidden)
         self.gh = GroupedLinear(n, hidden, 3 * hidden)
         self.outp = GroupedLinear(n, hidden, 2)
+        with torch.no_grad():  # start near the anchor: a plan off by metres at initialisation
+            self.outp.weight.mul_(OUTPUT_INIT_SCALE)  # made the SFT loss start near 1e5
 
     # ---- index tables and folded weights (once per rollout) ---------------------------------
     def rows(self, pid: Tensor, all_ego_modes: bool = True, grouped_mm: bool | None = None,

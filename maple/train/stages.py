@@ -9,12 +9,16 @@ rewards in :mod:`maple.rewards`; this module only wires trace fields to them.
   (``pretrain_horizon`` steps, default 1: the current frame and the next one) with detection
   (current raster frame), vectorised map, traffic state (light of every map token), motion
   (every agent's 6-mode prediction at frame 0) and future-state (DYN / MS / TS at every frame).
-- **sft** (Eq. sft_loss): a teacher-forced rollout over the horizon; at every frame
-  ``d = 0..T`` the planning loss (Eq. plan_loss) of the ego and of each reactive agent (a sum
-  over agents per sample, as in the paper) and the motion loss of the background agents;
-  frame 0 is the single-step inference path, frames 1..T the rollout steps of Eq. sft_loss.
-  Optionally the state loss at every frame (``sft_state_weight``) keeps the rolled-out tokens
-  decodable.
+- **sft** (Eq. sft_loss): a rollout over the horizon with the planners decoding their
+  posterior latents; at every frame ``d = 0..T-1`` (``sft_frames="paper"``: frame d decodes
+  the backbone's prediction z~_{t+d+1}, the paper's Delta = d + 1 = 1..T; ``"all"`` adds frame
+  T) the planning loss (Eq. plan_loss) of the ego and of each reactive agent (a sum over agents
+  per sample, as in the paper) and the motion loss of the background agents; frame 0 is also
+  the single-step inference path. Optionally the state loss at every frame
+  (``sft_state_weight``) keeps the rolled-out tokens decodable. Beyond the paper (weights in
+  :class:`LossConfig`, 0 turns them off): the ego mode scorer and the planner selector are
+  supervised too (:func:`scorer_terms`, :func:`selector_terms`), so that RL starts from a
+  policy whose modes follow the data.
 - **rl** (Eq. grpo_loss): G sampled rollouts per scene, rewards (Eq. total_return), group
   advantages, and the policy gradient of the log-probabilities of the sampled actions
   (planner latents, ego modes from the mode scorer, planner choices from the selector: the
@@ -44,6 +48,7 @@ from maple.losses import (
     state_loss,
     traffic_state_loss,
 )
+from maple.losses.focal import masked_mean
 from maple.rollout import RolloutTrace, rollout
 
 
@@ -72,6 +77,10 @@ class StageConfig:
     """GRPO: optimisation passes over each group of rollouts (with clipping when > 1)."""
     rl_plan_anchor: float = 0.1
     """GRPO: weight of the SFT planning loss kept during RL (0: pure policy gradient)."""
+    sft_frames: Literal["paper", "all"] = "paper"
+    """SFT: supervised frames. ``"paper"``: the T frames 0..T-1, Eq. sft_loss's Delta = 1..T
+    (frame d decodes the backbone's d + 1-th prediction, the paper's z~_{t+d+1}; the rollout
+    runs T transitions); ``"all"``: frames 0..T (one transition more, the earlier default)."""
 
     def __post_init__(self) -> None:
         bad = set(self.rl_actions) - {"latent", "mode", "planner"}
@@ -79,6 +88,8 @@ class StageConfig:
             raise ValueError(f"rl_actions: unknown {sorted(bad)} (valid: latent, mode, planner)")
         if self.rl_group_size < 2:
             raise ValueError("rl_group_size must be at least 2 (a group baseline needs two)")
+        if self.sft_frames not in ("paper", "all"):
+            raise ValueError("sft_frames must be 'paper' or 'all'")
         if self.pretrain_horizon < 0 or self.rl_inner_iters < 1:
             raise ValueError("pretrain_horizon must be >= 0 and rl_inner_iters >= 1")
 
@@ -178,11 +189,14 @@ def pretrain_step(
     return loss, terms, trace
 
 
-def planning_terms(trace: RolloutTrace, batch: Batch, cfg: LossConfig) -> dict[str, Tensor]:
+def planning_terms(trace: RolloutTrace, batch: Batch, cfg: LossConfig,
+                   plans: Tensor | None = None, prefix: str = "plan") -> dict[str, Tensor]:
     """Eq. plan_loss of the ego and the reactive agents at every frame of a teacher-forced
     trace, summed over frames; the reactive term is a sum over agents per sample. Rows are
     (sample, agent, frame) triples, all frames in one loss call per role (a frame's mean times
-    its row count is its sum, so the total is the same as frame by frame)."""
+    its row count is its sum, so the total is the same as frame by frame). ``plans`` (B, Nc,
+    R, W, 2): other trajectories than ``trace.plans`` (the prior-mean decodes), scored by the
+    regression term alone (no KL, collision or boundary term), under ``prefix``."""
     B = batch.batch_size
     Nc = trace.num_controlled
     R = trace.horizon + 1
@@ -209,34 +223,95 @@ def planning_terms(trace: RolloutTrace, batch: Batch, cfg: LossConfig) -> dict[s
         edges = batch.edge_points[:, None, None].expand(B, n, R, E, P, 2).reshape(-1, E, P, 2)
         emask = batch.edge_mask[:, None, None].expand(B, n, R, E).reshape(-1, E)
         flat = lambda t, sl=sl: t[:, sl, :R].flatten(0, 2)  # noqa: E731
-        t = planning_loss(
-            flat(trace.plans), flat(fut), flat(fv), flat(trace.mu_q), flat(trace.logsig_q),
-            flat(trace.mu_p), flat(trace.logsig_p), rows, others=o, others_valid=o_v,
-            boundaries=edges, boundary_mask=emask, cfg=cfg,
-            start=flat(trace.states[..., :2]))
+        if plans is None:
+            t = planning_loss(
+                flat(trace.plans), flat(fut), flat(fv), flat(trace.mu_q), flat(trace.logsig_q),
+                flat(trace.mu_p), flat(trace.logsig_p), rows, others=o, others_valid=o_v,
+                boundaries=edges, boundary_mask=emask, cfg=cfg,
+                start=flat(trace.states[..., :2]))
+        else:
+            t = planning_loss(flat(plans), flat(fut), flat(fv), None, None, None, None, rows,
+                              cfg=cfg)
+            t = {"plan/mse": t["plan/mse"], "plan": cfg.lambda_mse * t["plan/mse"]}
         per_sample = rows.float().sum() / B  # agents per sample: sum over agents
         for k, v in t.items():
-            out[k.replace("plan", f"plan_{name}", 1)] = v * per_sample
+            out[k.replace("plan", f"{prefix}_{name}", 1)] = v * per_sample
     return out
+
+
+def scorer_terms(trace: RolloutTrace, batch: Batch) -> dict[str, Tensor]:
+    """Supervision of the ego mode scorer: at every frame of the trace, cross-entropy of its
+    logits towards the ego mode whose decoded plan is closest (mean distance over the valid
+    waypoints) to the logged future; ``scorer/acc`` the share of frames where its argmax is
+    that mode, ``scorer/command`` where that mode is the navigation command's. Needs a trace
+    with every ego mode decoded (``ego_modes="all"``)."""
+    R = trace.horizon + 1
+    modes = trace.ego_modes.detach()  # (B, R, K, W, 2)
+    fut = batch.future[:, 0, :R, :, :2]  # (B, R, W, 2)
+    fv = batch.future_valid[:, 0, :R].to(modes.dtype)  # (B, R, W)
+    err = (modes - fut[:, :, None]).norm(dim=-1)  # (B, R, K, W)
+    ade = (err * fv[:, :, None]).sum(-1) / fv.sum(-1, keepdim=True).clamp(min=1)
+    target = ade.argmin(-1)  # (B, R)
+    rows = (fv.sum(-1) > 0) & trace.agent_mask[:, :1]
+    logits = trace.mode_logits[:, :R]
+    ce = torch.nn.functional.cross_entropy(logits.flatten(0, 1), target.flatten(),
+                                           reduction="none").view_as(target)
+    hit = (logits.argmax(-1) == target).to(ce.dtype)
+    cmd = (target == trace.ego_mode[:, :R]).to(ce.dtype)
+    return {"scorer": masked_mean(ce, rows), "scorer/acc": masked_mean(hit, rows),
+            "scorer/command": masked_mean(cmd, rows)}
+
+
+def selector_terms(trace: RolloutTrace) -> dict[str, Tensor]:
+    """Supervision of the planner selector: cross-entropy of its frame-0 logits towards each
+    reactive agent's assigned planner (pool id - 1), over the existing reactive slots;
+    ``selector/acc`` the share its argmax gets right."""
+    logits = trace.selector_logits  # (B, NR, NP)
+    pid = trace.planner[:, 1:]
+    rows = pid > 0
+    target = (pid - 1).clamp(min=0)
+    ce = torch.nn.functional.cross_entropy(logits.flatten(0, 1), target.flatten(),
+                                           reduction="none").view_as(target)
+    hit = (logits.argmax(-1) == target).to(ce.dtype)
+    return {"selector": masked_mean(ce, rows), "selector/acc": masked_mean(hit, rows)}
 
 
 def sft_step(
     model, batch: Batch, loss_cfg: LossConfig, cfg: StageConfig
 ) -> tuple[Tensor, dict[str, Tensor], RolloutTrace]:
-    trace = rollout(model, batch, policy="teacher", background=cfg.sft_background,
-                    rewards=False, sample_posterior=cfg.sample_posterior, ego_modes="followed",
-                    aux=False)
+    T = batch.rollout_steps.shape[1] - 1
+    horizon = T - 1 if cfg.sft_frames == "paper" else T
+    score_modes = loss_cfg.sft_scorer_weight > 0
+    score_planners = loss_cfg.sft_selector_weight > 0 and batch.num_reactive > 0
+    prior = loss_cfg.sft_prior_plan_weight > 0
+    trace = rollout(model, batch, horizon=horizon, policy="teacher",
+                    background=cfg.sft_background, rewards=False,
+                    sample_posterior=cfg.sample_posterior,
+                    ego_modes="all" if score_modes else "followed", aux=False,
+                    score_planners=score_planners, prior_plans=prior)
     terms = planning_terms(trace, batch, loss_cfg)
+    if prior:
+        terms.update(planning_terms(trace, batch, loss_cfg, plans=trace.aux["plans_prior"],
+                                    prefix="prior"))
     Nc = trace.num_controlled
     R = trace.horizon + 1
     bg = motion_terms(trace, batch, slice(Nc, None), range(R), loss_cfg)
     terms.update({k.replace("mot", "bg_mot", 1): v for k, v in bg.items()})
     loss = terms.get("plan_ego", 0.0) + terms.get("plan_react", 0.0)
     loss = loss + loss_cfg.sft_bg_motion_weight * terms.get("bg_mot", 0.0)
+    if prior:
+        w = loss_cfg.sft_prior_plan_weight
+        loss = loss + w * (terms.get("prior_ego", 0.0) + terms.get("prior_react", 0.0))
     if cfg.sft_state_weight > 0:
         st = state_terms(model, trace, batch, loss_cfg)
         terms.update(st)
         loss = loss + cfg.sft_state_weight * st["state"]
+    if score_modes:
+        terms.update(scorer_terms(trace, batch))
+        loss = loss + loss_cfg.sft_scorer_weight * terms["scorer"]
+    if score_planners and trace.selector_logits is not None:
+        terms.update(selector_terms(trace))
+        loss = loss + loss_cfg.sft_selector_weight * terms["selector"]
     terms["sft"] = loss
     return loss, terms, trace
 

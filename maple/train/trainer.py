@@ -86,6 +86,25 @@ def build_model(cfg: TrainConfig) -> MapleModel:
     return MapleModel(cfg.model, cfg.sample)
 
 
+# Options added after checkpoints were written: a stored config without the key was trained
+# with the value given here (the privileged inputs before issue 11), not with today's default.
+_EARLIER_DEFAULTS = {"model": {"behavior_input": True, "light_input": True},
+                     "sample": {"route_source": "driven"}}
+
+
+def upgrade_config(raw: dict) -> dict:
+    """A checkpoint's stored run config with the options it predates set to what it was
+    trained with (:data:`_EARLIER_DEFAULTS`); a new dict, ``raw`` is left alone."""
+    out = dict(raw)
+    for section, keys in _EARLIER_DEFAULTS.items():
+        sec = out.get(section)
+        if isinstance(sec, dict):
+            out[section] = {**{k: v for k, v in keys.items() if k not in sec}, **sec}
+        elif sec is None and section == "sample":
+            out[section] = dict(keys)
+    return out
+
+
 def load_model(path: str | Path, device: str | torch.device = "cpu"
                ) -> tuple[MapleModel, TrainConfig]:
     """A model and its run config from a checkpoint (``model.json`` or any stage checkpoint);
@@ -94,7 +113,7 @@ def load_model(path: str | Path, device: str | torch.device = "cpu"
     raw = ckpt.meta.get("config")
     if not isinstance(raw, dict) or "model" not in raw:
         raise MapleInputError("checkpoint has no run config (meta.config)", source=path)
-    cfg = config_from_dict(TrainConfig, raw, source=path)
+    cfg = config_from_dict(TrainConfig, upgrade_config(raw), source=path)
     model = build_model(cfg)
     apply_model_state(model, ckpt.model_state, source=path)
     return model.to(device).eval(), cfg

@@ -24,7 +24,7 @@ def test_ablation_rows_train_and_evaluate(tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     doc = json.loads((out / "ablation.json").read_text())
     assert list(doc["rows"]) == ["no rollout (T = 1), SFT", "rollout SFT",
-                                 "SFT + RL without the diversity reward",
+                                 "SFT + RL, G + r (no diversity reward)",
                                  "0 reactive agents, SFT + RL"]
     for s in doc["rows"].values():
         assert 0 <= s["closed_loop/driving_score"] <= 100

@@ -293,3 +293,55 @@ def test_scene_cache_rejects_a_map_with_other_lights():
         base.for_scene(scene.replace(map=m))
     with pytest.raises(ValueError, match="static raster"):
         make_sample(scene, 30, SampleConfig(), cache=base)
+
+
+def _lane_distance(scene: Scene, pts: np.ndarray) -> np.ndarray:
+    from maple.data.mapindex import project_point
+
+    return np.array([min(project_point(ln.centerline, p)[1] for ln in scene.map.lanes)
+                     for p in pts])
+
+
+def test_the_input_route_is_built_from_the_route_lanes_not_the_driven_path():
+    """Issue 11, fault 3: the ego's route polyline was the expert's driven path, which tells
+    the model where to swerve around the accident. By default it is the route lanes'
+    centrelines; "driven" keeps the old, privileged input."""
+    from maple.data.route import lane_route
+    from maple.data.samples import input_route
+    from maple.scene.generator import generate_scene
+
+    sc = generate_scene("Accident", 7)
+    driven = np.asarray(sc.route)
+    lanes = input_route(sc, CFG)
+    np.testing.assert_array_equal(lanes, lane_route(sc.map, list(sc.route_lanes)))
+    # every point of the lane route lies on a lane centreline (the join points of a lane
+    # change included); the driven path leaves them where the expert swerved
+    assert _lane_distance(sc, lanes).max() < 1e-6
+    assert _lane_distance(sc, driven).max() > 1.0  # between two lanes, mid-swerve
+    np.testing.assert_array_equal(input_route(sc, SampleConfig(route_source="driven")), driven)
+    # the sample's route is the lane route seen from the ego
+    t = 30
+    s_l = make_sample(sc, t, CFG)
+    s_d = make_sample(sc, t, SampleConfig(render_raster=False, route_source="driven"))
+    assert np.abs(s_l.route - s_d.route).max() > 1.0
+    c, s_ = np.cos(sc.agents.states[0, t, 2]), np.sin(sc.agents.states[0, t, 2])
+    back = s_l.route @ np.array([[c, s_], [-s_, c]]) + sc.agents.states[0, t, :2]  # world
+    assert _lane_distance(sc, back[:20]).max() < 1e-3
+    with pytest.raises(ValueError, match="route_source"):
+        SampleConfig(route_source="expert")
+
+
+def test_lane_route_changes_lane_halfway_along_the_shared_stretch():
+    from maple.data.route import lane_route
+    from maple.scene.types import Lane, SceneMap
+
+    x = np.linspace(0.0, 100.0, 101)
+    a = Lane(id=1, centerline=np.stack([x, np.zeros_like(x)], 1))
+    b = Lane(id=2, centerline=np.stack([x, np.full_like(x, 3.5)], 1))
+    c = Lane(id=3, centerline=np.stack([x + 100.0, np.full_like(x, 3.5)], 1))
+    m = SceneMap(lanes=[a, b, c])
+    r = lane_route(m, [1, 2, 3, 99])  # an unknown lane id is skipped
+    on_a, on_b = r[r[:, 1] == 0.0], r[r[:, 1] == 3.5]
+    assert on_a[:, 0].max() == pytest.approx(50.0) and on_b[:, 0].min() == pytest.approx(50.0)
+    assert r[-1, 0] == pytest.approx(200.0) and np.all(np.diff(r[:, 0]) >= 0)
+    assert lane_route(m, []) is None and lane_route(m, [7]) is None

@@ -41,7 +41,9 @@ def test_compiled_rollout_equals_eager(tiny_batch, tmp_path, monkeypatch):
         eager = rollout(model, tiny_batch, **kw)
         compiled = rollout(model, tiny_batch, compiled=True, **kw)
         again = rollout(model, tiny_batch, compiled=True, **kw)  # the cached compiled frame
-    assert_same_trace(eager, compiled)
+    # float32 rounding: positions of tens of metres carry ~1e-5 m, and the accelerations
+    # (differences of speeds over 0.5 s) double it
+    assert_same_trace(eager, compiled, tol=5e-5)
     assert_same_trace(compiled, again, tol=0.0)
     assert eager.rewards is not None
     torch.testing.assert_close(eager.rewards.total, compiled.rewards.total, rtol=1e-5,

@@ -38,7 +38,41 @@ def test_sft_terms(tiny_batch):
     pool = model.planner_pool  # weights (n, d_in, d_out): planner 0 is the ego's
     assert pool.post.l1.weight.grad[0].abs().sum() > 0  # the ego planner
     assert pool.prior.l1.weight.grad[1:].abs().sum() > 0  # behaviour planners
-    assert trace.horizon == tiny_batch.rollout_steps.shape[1] - 1
+    # Eq. sft_loss's Delta = 1..T: T frames, 0..T-1 (frame d decodes z~_{t+d+1})
+    T = tiny_batch.rollout_steps.shape[1] - 1
+    assert trace.horizon == T - 1
+    _, _, tr_all = sft_step(tiny_model().train(), tiny_batch, LC,
+                            StageConfig(sft_frames="all"))
+    assert tr_all.horizon == T
+
+
+def test_sft_trains_the_mode_scorer_and_the_planner_selector(tiny_batch):
+    """Before issue 11 the scorer and the selector got no gradient before RL; now SFT
+    supervises both (and turning their weights to 0 gives the paper's form back)."""
+    model = tiny_model().train()
+    loss, terms, trace = sft_step(model, tiny_batch, LC, SC)
+    for k in ("scorer", "scorer/acc", "selector", "selector/acc"):
+        assert k in terms and torch.isfinite(terms[k]), k
+    # the scorer's target is the decoded mode closest to the logged future, per frame
+    R = trace.horizon + 1
+    fut = tiny_batch.future[:, 0, :R, :, :2]
+    fv = tiny_batch.future_valid[:, 0, :R]
+    err = (trace.ego_modes.detach() - fut[:, :, None]).norm(dim=-1)
+    ade = (err * fv[:, :, None]).sum(-1) / fv.sum(-1, keepdim=True).clamp(min=1)
+    target = ade.argmin(-1)
+    rows = fv.any(-1)
+    ce = torch.nn.functional.cross_entropy(trace.mode_logits[:, :R][rows], target[rows])
+    torch.testing.assert_close(terms["scorer"], ce)
+    loss.backward()
+    assert model.mode_scorer.net[0].weight.grad.abs().sum() > 0
+    assert model.selector.net[0].weight.grad.abs().sum() > 0
+    off = LossConfig(sft_scorer_weight=0.0, sft_selector_weight=0.0)
+    model.zero_grad(set_to_none=True)
+    loss, terms, _ = sft_step(model, tiny_batch, off, SC)
+    loss.backward()
+    assert "scorer" not in terms and "selector" not in terms
+    assert model.mode_scorer.net[0].weight.grad is None
+    assert model.selector.net[0].weight.grad is None
 
 
 def test_rl_terms_and_replay(tiny_batch):
@@ -59,3 +93,26 @@ def test_rl_terms_and_replay(tiny_batch):
     a = rl_logp(again, SC.rl_actions)
     b = rl_logp(trace, SC.rl_actions).detach()
     assert torch.allclose(a, b, atol=1e-3, rtol=1e-5)
+
+
+def test_sft_supervises_the_plan_the_greedy_policy_drives(tiny_batch):
+    """The prior-mean decode (closed-loop inference) gets its own regression term; at frame 0
+    it is exactly the greedy rollout's plan."""
+    model = tiny_model().eval()  # eval: the posterior mean, deterministic
+    with torch.no_grad():
+        tr = rollout(model, tiny_batch, policy="teacher", rewards=False, prior_plans=True,
+                     ego_modes="followed", aux=False)
+        greedy = rollout(model, tiny_batch, horizon=0, policy="greedy", rewards=False,
+                         aux=False)
+    pp = tr.aux["plans_prior"]
+    assert pp.shape == tr.plans.shape
+    torch.testing.assert_close(pp[:, :, 0], greedy.plans[:, :, 0], rtol=1e-5, atol=1e-5)
+    assert (pp[:, 0, 0] - tr.plans[:, 0, 0]).abs().max() > 0  # posterior and prior differ
+    model.train()
+    loss, terms, _ = sft_step(model, tiny_batch, LC, SC)
+    assert {"prior_ego", "prior_ego/mse", "prior_react"} <= set(terms)
+    loss.backward()
+    assert model.planner_pool.prior.l1.weight.grad[0].abs().sum() > 0
+    model.zero_grad(set_to_none=True)
+    _, terms, _ = sft_step(model, tiny_batch, LossConfig(sft_prior_plan_weight=0.0), SC)
+    assert "prior_ego" not in terms
