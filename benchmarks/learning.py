@@ -10,8 +10,10 @@ mode, background on the motion head; windows of scenes with seeds from 1,000,000
 
 - ``ego_ade`` / ``cv_ade``: the ego's open-loop ADE over 3 s at frame 0, and constant
   velocity's;
-- ``react_drivable``: share of the reactive agents' rollout steps inside the lane area of the
-  sample's map segments (the rewards' drivable-compliance test); goal >= 0.95;
+- ``react_drivable``: share of the reactive vehicles' (cars and trucks) rollout steps inside
+  the lane area of the sample's map segments (the rewards' drivable-compliance test); goal
+  >= 0.95; ``log_react_drivable`` the same test on the logged states (parked cars stand off
+  the lanes in the log too; pedestrians and cyclists are left out of both);
 - ``ego_progress_ratio``: the ego's path length over the rollout divided by the logged
   expert's over the same frames, summed over windows; goal within 0.75..1.25;
 - ``collision_rate`` and ``log_collision_rate``: the share of windows where a controlled agent
@@ -25,6 +27,7 @@ and written to ``<run>/learning.json``; training resumes when its checkpoints ex
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import subprocess
@@ -38,21 +41,24 @@ BIN = Path(sys.executable).parent
 
 
 def held_out_figures(checkpoint: str, windows: int = 192, seed: int = 1_000_000,
-                     scenes: int = 56) -> dict[str, float]:
+                     scenes: int | None = None) -> dict[str, float]:
     """The held-out rollout figures of one checkpoint (module docstring)."""
     from maple.data.dataset import SceneWindowDataset, collate
-    from maple.rewards import DESCRIPTOR_NAMES, RewardConfig, agent_contacts
-    from maple.rollout import rollout
+    from maple.rewards import DESCRIPTOR_NAMES
+    from maple.rollout import rollout, trace_rewards
     from maple.scene.generator import generate_scenes
+    from maple.scene.types import AgentType
     from maple.train.trainer import load_model
 
     model, cfg = load_model(checkpoint)
+    scenes = scenes or max(4, min(56, windows // 3))
     held = generate_scenes(None, scenes, seed, workers=1)
     ds = SceneWindowDataset(held, cfg.sample, window_step=10)
     idx = list(range(0, len(ds), max(1, len(ds) // windows)))[:windows]
     drv = DESCRIPTOR_NAMES.index("drivable_compliance")
-    acc = {"ade": 0.0, "cv": 0.0, "wp": 0.0, "drv": 0.0, "drv_n": 0.0, "prog": 0.0,
-           "log_prog": 0.0, "col": 0.0, "log_col": 0.0, "n": 0.0}
+    acc = {"ade": 0.0, "cv": 0.0, "wp": 0.0, "drv": 0.0, "drv_n": 0.0, "log_drv": 0.0,
+           "log_drv_n": 0.0, "prog": 0.0, "log_prog": 0.0, "col": 0.0, "log_col": 0.0,
+           "n": 0.0}
     with torch.inference_mode():
         for i in range(0, len(idx), 32):
             b = collate([ds[j] for j in idx[i:i + 32]])
@@ -65,11 +71,18 @@ def held_out_figures(checkpoint: str, windows: int = 192, seed: int = 1_000_000,
             acc["ade"] += float(((tr.plans[:, 0, 0] - fut).norm(dim=-1) * fv).sum())
             acc["cv"] += float(((cv - fut).norm(dim=-1) * fv).sum())
             acc["wp"] += float(fv.sum())
-            d = tr.rewards.descriptor[:, 1:, drv]
-            dv = tr.rewards.descriptor_valid[:, 1:, drv]
-            acc["drv"] += float((d * dv).sum())
-            acc["drv_n"] += float(dv.sum())
             R = tr.horizon + 1
+            # the same terms on the logged states of the same frames: the log's reference
+            log_tr = dataclasses.replace(tr, states=b.rollout[:, :, :R],
+                                         valid=b.rollout_valid[:, :, :R] & tr.agent_mask[..., None])
+            log_terms = trace_rewards(log_tr, b)
+            Nc = tr.num_controlled
+            veh = (b.types[:, 1:Nc] == int(AgentType.CAR)) | (b.types[:, 1:Nc]
+                                                               == int(AgentType.TRUCK))
+            for key, terms in (("drv", tr.rewards), ("log_drv", log_terms)):
+                dv = terms.descriptor_valid[:, 1:, drv] & veh
+                acc[key] += float((terms.descriptor[:, 1:, drv] * dv).sum())
+                acc[key + "_n"] += float(dv.sum())
             ego = tr.states[:, 0, :, :2]
             lv = b.rollout_valid[:, 0, :R]
             log = b.rollout[:, 0, :R, :2]
@@ -77,29 +90,26 @@ def held_out_figures(checkpoint: str, windows: int = 192, seed: int = 1_000_000,
             acc["prog"] += float(((ego[:, 1:] - ego[:, :-1]).norm(dim=-1) * step_ok).sum())
             acc["log_prog"] += float(((log[:, 1:] - log[:, :-1]).norm(dim=-1) * step_ok).sum())
             acc["col"] += float(tr.rewards.as_metrics()["rollout/collision_rate"]) * b.batch_size
-            Nc = tr.num_controlled
-            logged = b.rollout[:, :, :R]
-            rc = RewardConfig()
-            col, _ = agent_contacts(logged, b.rollout_valid[:, :, :R], b.size,
-                                    horizon=rc.ttc_horizon, step=rc.ttc_step,
-                                    tol=rc.collision_tol)
-            acc["log_col"] += float(col[:, :Nc, 1:].any(-1).any(-1).float().sum())
+            acc["log_col"] += float(log_terms.as_metrics()["rollout/collision_rate"]) * b.batch_size
             acc["n"] += b.batch_size
     n = max(acc["n"], 1.0)
     return {"windows": int(acc["n"]), "ego_ade": acc["ade"] / max(acc["wp"], 1.0),
             "cv_ade": acc["cv"] / max(acc["wp"], 1.0),
             "react_drivable": acc["drv"] / max(acc["drv_n"], 1.0),
+            "log_react_drivable": acc["log_drv"] / max(acc["log_drv_n"], 1.0),
             "ego_progress_ratio": acc["prog"] / max(acc["log_prog"], 1e-6),
             "collision_rate": acc["col"] / n, "log_collision_rate": acc["log_col"] / n}
 
 
-def closed_loop(checkpoint: str | None, out: Path, workers: int, policy: str = "maple"
-                ) -> dict[str, float]:
-    """``maple eval --suite b2d-lite`` (resumed: an existing results.json is read back)."""
+def closed_loop(checkpoint: str | None, out: Path, workers: int, policy: str = "maple",
+                suite: str = "b2d-lite", limit: int | None = None) -> dict[str, float]:
+    """``maple eval --suite SUITE`` (resumed: an existing results.json is read back)."""
     res = out / "results.json"
     if not res.exists():
-        cmd = [str(BIN / "maple"), "eval", "--suite", "b2d-lite", "--workers", str(workers),
+        cmd = [str(BIN / "maple"), "eval", "--suite", suite, "--workers", str(workers),
                "--out", str(out), "--policy", policy]
+        if limit:
+            cmd += ["--limit", str(limit)]
         if checkpoint:
             cmd += ["--checkpoint", checkpoint]
         print("$", " ".join(cmd), flush=True)
@@ -123,6 +133,9 @@ def main() -> None:
     ap.add_argument("--name", default="learning")
     ap.add_argument("--closed-loop", action="store_true", help="also run b2d-lite per stage")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--suite", default="b2d-lite", help="closed-loop suite (tests: smoke)")
+    ap.add_argument("--limit", type=int, default=None, help="only the first N routes")
+    ap.add_argument("--windows", type=int, default=192, help="held-out windows per stage")
     args = ap.parse_args()
     from maple.train.trainer import load_train_config, train
 
@@ -135,11 +148,13 @@ def main() -> None:
     stages = {st: e["checkpoint"] for st, e in summary["stages"].items()}
     rows: dict[str, dict] = {}
     for st, ck in stages.items():
-        rows[st] = held_out_figures(ck)
+        rows[st] = held_out_figures(ck, windows=args.windows)
         if args.closed_loop and st != "pretrain":  # an unplanned ego: nothing to learn from
-            rows[st].update(closed_loop(ck, run_dir / "eval" / st, args.workers))
+            rows[st].update(closed_loop(ck, run_dir / "eval" / st, args.workers,
+                                        suite=args.suite, limit=args.limit))
     if args.closed_loop:
-        rows["cv"] = closed_loop(None, run_dir / "eval" / "cv", args.workers, policy="cv")
+        rows["cv"] = closed_loop(None, run_dir / "eval" / "cv", args.workers, policy="cv",
+                                 suite=args.suite, limit=args.limit)
     for st, r in rows.items():
         print(st, " ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}"
                            for k, v in r.items()))

@@ -65,6 +65,11 @@ class ModelConfig:
     accel_scale: float = 4.0
     """m/s^2 per unit of the accelerations fed to the network."""
     min_heading_step: float = 0.2
+    ego_history: Literal["full", "current"] = "full"
+    """The ego's own past in its input token: ``"full"`` its history frames and current
+    acceleration, like every agent's; ``"current"`` its current pose and speed only (the
+    copycat remedy of AD-MLP / "Is Ego Status All You Need?": a model that reads its own
+    deceleration from its past continues it in closed loop; see README "Departures")."""
     behavior_input: bool = False
     """Privileged (off by default): embed each agent's ground-truth behaviour category in its
     token. An agent's intention is not observable; the paper's tokens carry type, state and
@@ -81,6 +86,7 @@ class ModelConfig:
             "n_layers": self.n_layers >= 1,
             "n_heads": self.n_heads >= 1 and self.d_model % self.n_heads == 0,
             "num_planners": self.num_planners >= 1,
+            "ego_history": self.ego_history in ("full", "current"),
             "ego_modes": self.ego_modes >= 1,
             "motion_modes": self.motion_modes >= 1,
             "latent_dim": self.latent_dim >= 1,

@@ -171,7 +171,14 @@ class AgentEncoder(nn.Module):
     def queries(self, perceived: Tensor, history: Tensor, history_valid: Tensor,
                 static: Tensor) -> Tensor:
         """Initial tokens ``(B, A, D)`` from perceived DYN ``(B, A, 6)``, history ``(B, A, H, 5)``
-        with ``history_valid`` ``(B, A, H)``."""
+        with ``history_valid`` ``(B, A, H)``. With ``ModelConfig.ego_history = "current"`` the
+        ego (slot 0) enters with its current pose and speed only: no past frames, no
+        acceleration."""
+        if self.cfg.ego_history == "current":
+            history_valid = history_valid.clone()
+            history_valid[:, 0] = False
+            perceived = perceived.clone()
+            perceived[:, 0, 5] = 0.0
         hy = history[..., 2]
         hd = torch.stack([history[..., 0], history[..., 1], torch.cos(hy), torch.sin(hy),
                           history[..., 3], history[..., 4]], dim=-1)

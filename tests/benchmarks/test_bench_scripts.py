@@ -51,3 +51,32 @@ def test_bench_qwen_forward_on_cpu():
 def test_profile_rollout_workbench_case():
     r = run_script("profile_rollout.py", "--case", "workbench", "--repeats", "1", "--rows", "3")
     assert r["workbench_ops"] > 0 and r["workbench_ops_per_frame"] > 0
+
+
+@pytest.mark.slow
+def test_learning_and_closed_loop_trace_scripts(tmp_path):
+    """`benchmarks/learning.py` trains, measures every stage held out and in closed loop (one
+    smoke route here), and `closed_loop_trace.py` prints a route's speeds and plans."""
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "learning.py"), "--config",
+         "configs/tiny.toml", "--out", str(tmp_path), "--closed-loop", "--suite", "smoke",
+         "--limit", "1", "--workers", "1", "--windows", "8", "--set", "data.scenes=2",
+         "--set", "pretrain.steps=2", "--set", "sft.steps=2", "--set", "rl.steps=2",
+         "--set", "data.eval_scenes=0", "--set", "eval_limit=0"],
+        capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-3000:]
+    doc = json.loads(r.stdout.strip().splitlines()[-1])
+    assert set(doc["rows"]) == {"pretrain", "sft", "rl", "cv"}
+    for st in ("pretrain", "sft", "rl"):
+        row = doc["rows"][st]
+        assert row["windows"] == 8 and 0 <= row["react_drivable"] <= 1
+        assert row["ego_ade"] > 0 and row["cv_ade"] > 0 and row["ego_progress_ratio"] >= 0
+    assert 0 <= doc["rows"]["rl"]["ds"] <= 100 and "ds" not in doc["rows"]["pretrain"]
+    assert (tmp_path / "learning" / "learning.json").exists()
+    ck = str(tmp_path / "learning" / "model.json")
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "closed_loop_trace.py"), ck,
+                        "HighwayCutIn", "--every", "4"],
+                       capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-3000:]
+    lines = r.stdout.splitlines()
+    assert lines[0].startswith("== HighwayCutIn:") and sum("plan speeds" in x for x in lines) >= 5

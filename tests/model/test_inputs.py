@@ -77,3 +77,22 @@ def test_checkpoints_from_before_the_options_keep_their_inputs():
     new = {"model": {"behavior_input": False, "light_input": False},
            "sample": {"route_source": "lanes"}}
     assert upgrade_config(new) == new
+
+
+def test_ego_history_current_hides_the_egos_past_only(tiny_batch):
+    """``ego_history="current"``: the ego's token ignores its past frames and acceleration;
+    other agents keep theirs."""
+    hist = tiny_batch.history.clone()
+    hist[:, :, :-1, 3] += 5.0  # every agent's past speeds
+    per = tiny_batch.perceived.clone()
+    per[:, :, 5] += 2.0  # and current accelerations
+    other = dataclasses.replace(tiny_batch, history=hist, perceived=per)
+    cur = tiny_model(ModelConfig(**{**TINY_MODEL.__dict__, "ego_history": "current"})).eval()
+    full = tiny_model().eval()
+    with torch.no_grad():
+        a, b = cur.encode(tiny_batch).queries, cur.encode(other).queries
+        fa, fb = full.encode(tiny_batch).queries, full.encode(other).queries
+    assert torch.equal(a[:, 0], b[:, 0])
+    m = tiny_batch.agent_mask[:, 1]
+    assert (a[:, 1][m] - b[:, 1][m]).abs().max() > 1e-4
+    assert (fa[:, 0] - fb[:, 0]).abs().max() > 1e-4

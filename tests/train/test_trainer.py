@@ -24,6 +24,7 @@ from maple.train.stages import StageConfig
 from maple.train.trainer import TrainConfig, load_model, train
 from tests.model.conftest import TINY_DATA, TINY_MODEL
 
+ROOT_CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 TORCHRUN_VARS = ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT")
 
 
@@ -152,3 +153,15 @@ def _to_toml(d: dict) -> str:
             out.append(f"[{k}]")
             out += [f"{kk} = {json.dumps(vv)}" for kk, vv in v.items() if vv is not None]
     return "\n".join(out) + "\n"
+
+
+@pytest.mark.parametrize("name", ["tiny", "cpu", "paper"])
+def test_shipped_presets_load_with_the_paper_inputs(name):
+    """Every preset parses; none turns on a privileged input (issue 11)."""
+    from maple.train.trainer import load_train_config
+
+    cfg = load_train_config(str(ROOT_CONFIGS / f"{name}.toml"))
+    assert cfg.sample.route_source == "lanes"
+    assert not cfg.model.behavior_input and not cfg.model.light_input
+    if name == "cpu":
+        assert cfg.model.ego_history == "current" and cfg.sample.num_reactive == 8
