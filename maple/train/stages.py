@@ -242,8 +242,8 @@ def planning_terms(trace: RolloutTrace, batch: Batch, cfg: LossConfig,
 def scorer_terms(trace: RolloutTrace, batch: Batch) -> dict[str, Tensor]:
     """Supervision of the ego mode scorer: at every frame of the trace, cross-entropy of its
     logits towards the ego mode whose decoded plan is closest (mean distance over the valid
-    waypoints) to the logged future; ``scorer/acc`` the share of frames where its argmax is
-    that mode, ``scorer/command`` where that mode is the navigation command's. Needs a trace
+    waypoints) to the logged future, averaged over samples and frames; ``scorer/acc`` the
+    share of frames where its argmax is that mode, ``scorer/command`` where that mode is the navigation command's. Needs a trace
     with every ego mode decoded (``ego_modes="all"``)."""
     R = trace.horizon + 1
     modes = trace.ego_modes.detach()  # (B, R, K, W, 2)
@@ -258,14 +258,17 @@ def scorer_terms(trace: RolloutTrace, batch: Batch) -> dict[str, Tensor]:
                                            reduction="none").view_as(target)
     hit = (logits.argmax(-1) == target).to(ce.dtype)
     cmd = (target == trace.ego_mode[:, :R]).to(ce.dtype)
-    return {"scorer": masked_mean(ce, rows), "scorer/acc": masked_mean(hit, rows),
+    # a sum over the supervised frames divided by a constant (averages exactly across DDP ranks)
+    loss = torch.where(rows, ce, torch.zeros_like(ce)).sum() / (batch.batch_size * R)
+    return {"scorer": loss, "scorer/acc": masked_mean(hit, rows),
             "scorer/command": masked_mean(cmd, rows)}
 
 
 def selector_terms(trace: RolloutTrace) -> dict[str, Tensor]:
     """Supervision of the planner selector: cross-entropy of its frame-0 logits towards each
-    reactive agent's assigned planner (pool id - 1), over the existing reactive slots;
-    ``selector/acc`` the share its argmax gets right."""
+    reactive agent's assigned planner (pool id - 1), summed over the existing reactive slots
+    and averaged over samples (as the reactive planning loss); ``selector/acc`` the share its
+    argmax gets right."""
     logits = trace.selector_logits  # (B, NR, NP)
     pid = trace.planner[:, 1:]
     rows = pid > 0
@@ -273,7 +276,8 @@ def selector_terms(trace: RolloutTrace) -> dict[str, Tensor]:
     ce = torch.nn.functional.cross_entropy(logits.flatten(0, 1), target.flatten(),
                                            reduction="none").view_as(target)
     hit = (logits.argmax(-1) == target).to(ce.dtype)
-    return {"selector": masked_mean(ce, rows), "selector/acc": masked_mean(hit, rows)}
+    loss = torch.where(rows, ce, torch.zeros_like(ce)).sum() / trace.batch_size
+    return {"selector": loss, "selector/acc": masked_mean(hit, rows)}
 
 
 def sft_step(

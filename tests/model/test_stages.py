@@ -61,7 +61,8 @@ def test_sft_trains_the_mode_scorer_and_the_planner_selector(tiny_batch):
     ade = (err * fv[:, :, None]).sum(-1) / fv.sum(-1, keepdim=True).clamp(min=1)
     target = ade.argmin(-1)
     rows = fv.any(-1)
-    ce = torch.nn.functional.cross_entropy(trace.mode_logits[:, :R][rows], target[rows])
+    ce = torch.nn.functional.cross_entropy(trace.mode_logits[:, :R][rows], target[rows],
+                                           reduction="sum") / (tiny_batch.batch_size * R)
     torch.testing.assert_close(terms["scorer"], ce)
     loss.backward()
     assert model.mode_scorer.net[0].weight.grad.abs().sum() > 0

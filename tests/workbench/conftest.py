@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from maple.data.dataset import SceneWindowDataset, collate
+from maple.model.planner import OUTPUT_INIT_SCALE
 from maple.rollout import rollout
 from maple.scene.generator import generate_scene
 from tests.model.conftest import TINY_DATA, tiny_model
@@ -25,6 +26,9 @@ def wb_batch(wb_scenes):
 @pytest.fixture(scope="session")
 def wb_trace(wb_batch):
     torch.manual_seed(0)
-    with torch.no_grad():
-        return rollout(tiny_model().eval(), wb_batch, policy="sample", group_size=2,
+    model = tiny_model().eval()
+    with torch.no_grad():  # planners with the default init's wide random plans (collisions
+        # happen), not the near-anchor start of training (maple.model.planner.OUTPUT_INIT_SCALE)
+        model.planner_pool.outp.weight.div_(OUTPUT_INIT_SCALE)
+        return rollout(model, wb_batch, policy="sample", group_size=2,
                        rewards=True, select_planners=True, ego_mode="scorer").validate()

@@ -47,7 +47,8 @@ def test_train_log_rerun_writes_a_recording_with_every_rollout_step(tmp_path):
     steps = sorted(tr.train_step for tr in data.traces)
     assert steps == [0, 2, 4]  # the first sample of every 2nd batch of 6
     tr = data.traces[0]
-    assert tr.num_frames == 5 and tr.positions.shape[1] == 5  # T = 4 -> 5 rollout frames
+    # T = 4: SFT supervises frames 0..3 (Eq. sft_loss's T terms), the trace has 4 frames
+    assert tr.num_frames == 4 and tr.positions.shape[1] == 4
     assert data.maps and data.has_blueprint
     assert "sft" in data.losses and "opt/lr" in data.metrics  # the stage's loss, logged
 
@@ -74,7 +75,7 @@ def test_killed_training_leaves_a_readable_recording(tmp_path):
         if p.poll() is None:
             p.kill()
     data = read_recording(rec / "t-sft.rrd")
-    assert len(data.traces) >= 2 and data.traces[0].num_frames == 5
+    assert len(data.traces) >= 2 and data.traces[0].num_frames == 4
 
 
 def test_record_setups_side_by_side(tmp_path):
