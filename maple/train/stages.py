@@ -242,9 +242,9 @@ def planning_terms(trace: RolloutTrace, batch: Batch, cfg: LossConfig,
 def scorer_terms(trace: RolloutTrace, batch: Batch) -> dict[str, Tensor]:
     """Supervision of the ego mode scorer: at every frame of the trace, cross-entropy of its
     logits towards the ego mode whose decoded plan is closest (mean distance over the valid
-    waypoints) to the logged future, averaged over samples and frames; ``scorer/acc`` the
-    share of frames where its argmax is that mode, ``scorer/command`` where that mode is the navigation command's. Needs a trace
-    with every ego mode decoded (``ego_modes="all"``)."""
+    waypoints) to the logged future, averaged over samples and frames. ``scorer/acc``: the
+    share of frames where its argmax is that mode; ``scorer/command``: where that mode is the
+    navigation command's. Needs a trace with every ego mode decoded (``ego_modes="all"``)."""
     R = trace.horizon + 1
     modes = trace.ego_modes.detach()  # (B, R, K, W, 2)
     fut = batch.future[:, 0, :R, :, :2]  # (B, R, W, 2)
