@@ -26,9 +26,16 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _ctrl_c_stops() -> None:
+    """In the child: Ctrl-C (SIGINT) raises KeyboardInterrupt even when the test suite runs as
+    a background job, whose children inherit SIGINT ignored (the shell's rule for ``cmd &``)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _serve(*args) -> tuple[subprocess.Popen, str]:
     p = subprocess.Popen([str(BIN / "maple-workbench"), "serve", *map(str, args)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=_ctrl_c_stops)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         line = p.stdout.readline()
