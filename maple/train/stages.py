@@ -214,22 +214,23 @@ def planning_terms(trace: RolloutTrace, batch: Batch, cfg: LossConfig,
         rows = (trace.agent_mask[:, sl, None] & fv[:, sl].any(-1)).reshape(-1)  # (B*n*R,)
         if not bool(rows.any()):
             continue
-        # every other agent, excluding the planned agent itself
-        excl = torch.ones(n, A, dtype=torch.bool, device=fut.device)
-        dev = fut.device
-        excl[torch.arange(n, device=dev), torch.arange(sl.start, sl.stop, device=dev)] = False
-        o = others[:, None].expand(B, n, R, A, W, 2).reshape(-1, A, W, 2)
-        o_v = (ov[:, None] & excl[None, :, None, :, None]).reshape(-1, A, W)
-        edges = batch.edge_points[:, None, None].expand(B, n, R, E, P, 2).reshape(-1, E, P, 2)
-        emask = batch.edge_mask[:, None, None].expand(B, n, R, E).reshape(-1, E)
         flat = lambda t, sl=sl: t[:, sl, :R].flatten(0, 2)  # noqa: E731
         if plans is None:
+            # every other agent, excluding the planned agent itself, and the road edges
+            dev = fut.device
+            excl = torch.ones(n, A, dtype=torch.bool, device=dev)
+            excl[torch.arange(n, device=dev), torch.arange(sl.start, sl.stop, device=dev)] = False
+            o = others[:, None].expand(B, n, R, A, W, 2).reshape(-1, A, W, 2)
+            o_v = (ov[:, None] & excl[None, :, None, :, None]).reshape(-1, A, W)
+            edges = batch.edge_points[:, None, None].expand(B, n, R, E, P, 2).reshape(
+                -1, E, P, 2)
+            emask = batch.edge_mask[:, None, None].expand(B, n, R, E).reshape(-1, E)
             t = planning_loss(
                 flat(trace.plans), flat(fut), flat(fv), flat(trace.mu_q), flat(trace.logsig_q),
                 flat(trace.mu_p), flat(trace.logsig_p), rows, others=o, others_valid=o_v,
                 boundaries=edges, boundary_mask=emask, cfg=cfg,
                 start=flat(trace.states[..., :2]))
-        else:
+        else:  # the regression term alone: no copies of the other agents and edges
             t = planning_loss(flat(plans), flat(fut), flat(fv), None, None, None, None, rows,
                               cfg=cfg)
             t = {"plan/mse": t["plan/mse"], "plan": cfg.lambda_mse * t["plan/mse"]}
