@@ -65,6 +65,20 @@ def train(out: Path, name: str, config: str, sets: list[str], stage: str,
     return json.loads((out / name / "summary.json").read_text())
 
 
+def _write(out: Path, args: argparse.Namespace, ckpts: dict, table: dict) -> str:
+    from maple.eval.metrics import markdown_table
+
+    md = markdown_table(table)
+    doc = {"suite": args.suite, "limit": args.limit, "config": args.config, "sets": args.sets,
+           "checkpoints": ckpts, "rows": table}
+    for path, text in ((out / "ablation.json", json.dumps(doc, indent=1)),
+                       (out / "ablation.md", md + "\n")):
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    return md
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default="runs/ablation")
@@ -82,7 +96,8 @@ def main() -> None:
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     ckpts: dict[str, str] = {}
-    for key in keys:
+    table: dict[str, dict] = {}
+    for key in keys:  # each row trained, evaluated and written before the next one starts
         label, over, what = ROWS[key]
         sets = [*args.sets, *over]
         if what == "sft":
@@ -97,25 +112,15 @@ def main() -> None:
             base = train(out, "sft", args.config, args.sets, "sft")
             s = train(out, key, args.config, sets, "rl", init=base["checkpoint"])
             ckpts[key] = s["checkpoint"]
-    table: dict[str, dict] = {}
-    for key in keys:
         ev = out / "eval" / key
-        cmd = [str(BIN / "maple"), "eval", "--checkpoint", ckpts[key], "--suite", args.suite,
-               "--workers", str(args.workers), "--out", str(ev), "--name", ROWS[key][0]]
-        if args.limit:
-            cmd += ["--limit", str(args.limit)]
-        run(cmd)
-        table[ROWS[key][0]] = json.loads((ev / "results.json").read_text())["summary"]
-    from maple.eval.metrics import markdown_table
-
-    md = markdown_table(table)
-    doc = {"suite": args.suite, "limit": args.limit, "config": args.config, "sets": args.sets,
-           "checkpoints": ckpts, "rows": table}
-    for path, text in ((out / "ablation.json", json.dumps(doc, indent=1)),
-                       (out / "ablation.md", md + "\n")):
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+        if not (ev / "results.json").exists():  # an interrupted ablation keeps finished rows
+            cmd = [str(BIN / "maple"), "eval", "--checkpoint", ckpts[key], "--suite", args.suite,
+                   "--workers", str(args.workers), "--out", str(ev), "--name", label]
+            if args.limit:
+                cmd += ["--limit", str(args.limit)]
+            run(cmd)
+        table[label] = json.loads((ev / "results.json").read_text())["summary"]
+        md = _write(out, args, ckpts, table)
     print(md)
 
 

@@ -122,7 +122,8 @@ def closed_loop(checkpoint: str | None, out: Path, workers: int, policy: str = "
                                                                  "static"))
     return {"ds": s["closed_loop/driving_score"], "sr": s["closed_loop/success_rate"],
             "rc": s["closed_loop/route_completion"], "collisions_per_route": cols / n,
-            "timeouts": s.get("termination/timeout", 0.0), "seconds": doc.get("seconds")}
+            "timeouts": s.get("termination/timeout", 0.0),
+            "end_of_log": s.get("termination/end_of_log", 0.0), "seconds": doc.get("seconds")}
 
 
 def main() -> None:

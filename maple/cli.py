@@ -171,12 +171,12 @@ def scenes_info(
                        ] = False,
 ) -> None:
     """Agents by type and role, duration, map elements, scenario type and ability."""
-    from maple.scene.io import load_scene, scene_files
+    from maple.scene.io import load_scene, no_scene_files_error, scene_files
     from maple.scene.summary import format_set_summary, format_summary, scene_summary, set_summary
 
     files = scene_files(path)
     if not files:
-        raise MapleInputError("no scene files (*.json, *.json.gz) found", source=path)
+        raise no_scene_files_error(path)
     summaries = []
     for f in files:
         scene = load_scene(f)

@@ -89,7 +89,11 @@ class InfractionEvent:
 
 # --- the route record ------------------------------------------------------------------------
 
-Termination = Literal["completed", "route_deviation", "blocked", "timeout", "sim_failure"]
+Termination = Literal["completed", "route_deviation", "blocked", "timeout", "end_of_log",
+                      "sim_failure"]
+"""Why a route ended. ``end_of_log``: the scene's log ran out before the ego completed the
+route (no infraction; route completion counts what was driven, against the logged ego's reach
+by default); ``timeout``: Bench2Drive's route time budget ran out, or a ``max_steps`` cap."""
 TERMINATIONS: tuple[str, ...] = get_args(Termination)
 
 ROUTE_DEVIATION_M = 30.0  # the route ends once the ego is this far from the route, m

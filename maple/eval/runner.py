@@ -34,7 +34,7 @@ _INFRACTION = {"collision_pedestrian": M.InfractionKind.COLLISION_PEDESTRIAN,
                "stop_sign": M.InfractionKind.STOP_SIGN,
                "timeout": M.InfractionKind.SCENARIO_TIMEOUT}
 _TERMINATION = {"completed": "completed", "route_deviation": "route_deviation",
-                "blocked": "blocked", "timeout": "timeout", "end_of_scene": "timeout",
+                "blocked": "blocked", "timeout": "timeout", "end_of_scene": "end_of_log",
                 "max_steps": "timeout"}
 OPEN_LOOP_STEPS = 4
 """Logged steps per route (evenly spread over its valid windows) where the open-loop L2 is

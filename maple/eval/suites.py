@@ -23,7 +23,7 @@ from pathlib import Path
 
 from maple.errors import MapleInputError
 from maple.scene.generator import generate_scene, list_scenario_types, scene_plan
-from maple.scene.io import load_scene
+from maple.scene.io import load_scene, no_scene_files_error, scene_files
 from maple.scene.types import Scene
 
 EVAL_SEED_BASE = 7_000_000
@@ -65,10 +65,10 @@ def get_suite(name: str, *, limit: int | None = None) -> list[Route]:
         root = Path(name[4:])
         if not root.is_dir():
             raise MapleInputError(f"no such folder {str(root)!r}", field="--suite")
-        files = sorted(p for p in root.rglob("*") if p.name.endswith((".json", ".json.gz")))
+        files = scene_files(root, recursive=True)
         if not files:
-            raise MapleInputError(f"no scene files (.json / .json.gz) in {str(root)!r}",
-                                  field="--suite")
+            hint = no_scene_files_error(root)
+            raise MapleInputError(f"{root}: {hint.reason}", field="--suite")
         routes = [Route(str(p.relative_to(root)), partial(_file, p)) for p in files]
     else:
         raise MapleInputError(f"unknown suite {name!r}: one of {', '.join(SUITES)} or "

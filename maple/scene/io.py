@@ -340,19 +340,98 @@ def loads(text: str | bytes, source: str | Path = "<string>") -> Scene:
 
 
 def load_scene(path: str | Path) -> Scene:
-    """Reads a scene written by :func:`save_scene` (``.json`` or ``.json.gz``)."""
+    """Reads a scene written by :func:`save_scene` (``.json`` or ``.json.gz``). A raw file of a
+    real-data format (WOMD / GPUDrive JSON, Argoverse 2, CommonRoad) is refused with the import
+    command that turns it into a scene."""
     path = Path(path)
-    return _decode(read_json(path), path)
+    hint = _raw_format_hint(path)
+    if hint:
+        raise SceneFormatError(hint, source=path)
+    data = read_json(path)
+    try:
+        return _decode(data, path)
+    except SceneFormatError:
+        hint = _raw_format_hint(path, data)
+        if hint:
+            raise SceneFormatError(hint, source=path) from None
+        raise
 
 
-def scene_files(path: str | Path) -> list[Path]:
-    """Scene files at ``path``: the file itself, or ``*.json`` / ``*.json.gz`` in a folder."""
+RAW_FORMATS = {
+    "womd": "a Waymo Open Motion scene (GPUDrive JSON)",
+    "av2": "an Argoverse 2 motion-forecasting scenario",
+    "av2-map": "an Argoverse 2 map (log_map_archive_*.json)",
+    "av2-sensor": "an Argoverse 2 sensor log",
+    "commonroad": "a CommonRoad scenario",
+}
+
+
+def sniff_raw_format(path: str | Path, data: Any = None) -> str | None:
+    """Which real-data format ``path`` looks like (a key of :data:`RAW_FORMATS`), or None.
+    ``data``: its parsed JSON when already read. Cheap checks only: names and top-level keys."""
+    path = Path(path)
+    name = path.name
+    if path.is_dir():
+        if (path / "annotations_with_ego.feather").exists():
+            return "av2-sensor"
+        if any(path.glob("scenario_*.parquet")):
+            return "av2"
+        return None
+    if name.endswith(".parquet"):
+        return "av2"
+    if name.endswith(".feather"):
+        return "av2-sensor"
+    if name.endswith(".xml"):
+        try:
+            with open(path, "rb") as f:
+                head = f.read(4096)
+        except OSError:
+            return None
+        return "commonroad" if b"<commonRoad" in head else None
+    if isinstance(data, dict):
+        if {"objects", "roads"} <= data.keys():
+            return "womd"
+        if "lane_segments" in data and ("drivable_areas" in data
+                                        or "pedestrian_crossings" in data):
+            return "av2-map"
+    return None
+
+
+def no_scene_files_error(path: str | Path) -> SceneFormatError:
+    """The error for a folder without scene files: names the import command when the folder
+    looks like raw real data."""
+    return SceneFormatError(_raw_format_hint(Path(path))
+                            or "no scene files (*.json, *.json.gz) found", source=path)
+
+
+def _raw_format_hint(path: Path, data: Any = None) -> str | None:
+    fmt = sniff_raw_format(path, data)
+    if fmt is None:
+        return None
+    what = RAW_FORMATS[fmt]
+    if fmt == "av2-map":
+        return (f"this looks like {what}, not a MAPLE scene: import its scenario with "
+                "`maple scenes import --format av2 SCENARIO_FOLDER --out DIR`")
+    target = "LOG_FOLDER" if fmt == "av2-sensor" else "FILE"
+    return (f"this looks like {what}, not a MAPLE scene: import it with `maple scenes import "
+            f"--format {fmt} {target} --out DIR`")
+
+
+def is_scene_file_name(name: str) -> bool:
+    """Whether a file called ``name`` can be a scene: ``*.json`` / ``*.json.gz``, not hidden,
+    not the ``summary.json`` that ``maple scenes generate`` / ``import`` write beside them."""
+    return (name.endswith((".json", ".json.gz")) and not name.startswith(".")
+            and name not in ("summary.json", "summary.json.gz"))
+
+
+def scene_files(path: str | Path, *, recursive: bool = False) -> list[Path]:
+    """Scene files at ``path``: the file itself, or the scene files in a folder (and its
+    subfolders with ``recursive``), sorted."""
     path = Path(path)
     if path.is_dir():
-        files = sorted(p for p in path.iterdir()
-                       if p.is_file() and (p.name.endswith(".json") or p.name.endswith(".json.gz"))
-                       and not p.name.startswith("."))
-        return [p for p in files if p.name != "summary.json"]
+        found = path.rglob("*") if recursive else path.iterdir()
+        return sorted(p for p in found if p.is_file() and is_scene_file_name(p.name)
+                      and not any(part.startswith(".") for part in p.relative_to(path).parts))
     if not path.exists():
         raise SceneFormatError("no such file or directory", source=path)
     return [path]

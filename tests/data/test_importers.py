@@ -167,3 +167,28 @@ def test_turn_through_intersection(side):
     assert cmds[0] == Command.LANEFOLLOW and cmds[-1] == Command.LANEFOLLOW
     first_turn = cmds.index(want)
     assert er.lane_steps[first_turn] == 1, "the turn is announced before the junction"
+
+
+@needs_real
+@pytest.mark.parametrize("rel,fmt", [
+    ("womd/tfrecord-00000-of-01000_325.json", "womd"),
+    (f"av2/scenario_{SID}.parquet", "av2"),
+    (f"av2/log_map_archive_{SID}.json", "av2"),
+    ("av2_sensor/3bffdcff-c3a7-38b6-a0f2-64196d130958", "av2-sensor"),
+    ("commonroad/USA_Peach-4_8_T-1.xml", "commonroad"),
+])
+def test_scenes_info_on_a_raw_file_names_the_import_command(rel, fmt):
+    """`scenes info` / `render` on a raw real-data file say what it looks like and how to
+    import it (not "schema: missing key")."""
+    import subprocess
+    import sys
+
+    path = REAL / rel
+    if not path.exists():
+        pytest.skip(f"{path} not found")
+    maple = str(Path(sys.executable).parent / "maple")
+    for cmd in (["info", str(path)], ["render", str(path), "-o", "/nonexistent-dir/x.png"]):
+        r = subprocess.run([maple, "scenes", *cmd], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2, r.stderr
+        assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+        assert f"--format {fmt}" in r.stderr and "missing key" not in r.stderr

@@ -68,6 +68,26 @@ def test_dir_suite_runs_scene_files(tmp_path, wb_scene):
     assert out[0].record.route_id == "a.json.gz"
 
 
+def test_dir_suite_on_a_generated_folder_skips_its_summary(tmp_path):
+    """`maple scenes generate` writes summary.json beside the scenes (and into subfolders here):
+    `maple eval --suite dir:` runs the scenes and never reads the summary as one."""
+    out = tmp_path / "set" / "sub"
+    r = subprocess.run([str(BIN / "maple"), "scenes", "generate", "--out", str(out), "--n", "2",
+                        "--types", "HighwayCutIn", "--duration", "9", "--workers", "1"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert (out / "summary.json").exists()
+    routes = get_suite(f"dir:{tmp_path / 'set'}")
+    assert len(routes) == 2 and all(rt.route_id.startswith("sub/") for rt in routes)
+    assert not any("summary" in rt.route_id for rt in routes)
+    ev = tmp_path / "ev"
+    r = subprocess.run([str(BIN / "maple"), "eval", "--suite", f"dir:{tmp_path / 'set'}",
+                        "--policy", "cv", "--workers", "1", "--out", str(ev)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((ev / "results.json").read_text())["routes"] == 2
+
+
 @pytest.fixture(scope="module")
 def wb_scene():
     from maple.scene.generator import generate_scene
@@ -95,8 +115,11 @@ def test_to_record_maps_events_and_terminations():
     assert M.driving_score(r) == pytest.approx(60.0)
     half = to_record("y", _result(progress=50.0, termination="end_of_scene"),
                      np.linspace(0, 50, 11))
-    assert half.termination == "timeout" and M.driving_score(half) == pytest.approx(50.0)
-    assert not M.success(half)
+    # the log ran out: its own outcome, not Bench2Drive's timeout (no infraction either)
+    assert half.termination == "end_of_log" and M.driving_score(half) == pytest.approx(50.0)
+    assert not M.success(half) and not half.infractions
+    counts = M.summarize([half])
+    assert counts["termination/end_of_log"] == 1.0 and counts["termination/timeout"] == 0.0
     red = to_record("z", _result(events=[SimEvent("red_light", 0.2, 2, "light:1")]), progress)
     assert M.driving_score(red) == pytest.approx(70.0)
 
