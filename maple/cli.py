@@ -146,7 +146,7 @@ def scenes_import(
     """Import real driving data (Argoverse 2, Waymo Open Motion, Bench2Drive) as scenes."""
     from maple.data.importers import FORMATS, import_scenes
     from maple.scene.io import save_scene
-    from maple.scene.summary import format_set_summary, scene_summary
+    from maple.scene.summary import format_set_summary, format_warnings, scene_summary
 
     if fmt not in FORMATS:
         raise MapleInputError(f"unknown format {fmt!r} (allowed: {', '.join(FORMATS)})",
@@ -161,6 +161,8 @@ def scenes_import(
         p = save_scene(scene, _scene_path(out, scene.meta.scene_id, file_format))
         summaries.append(scene_summary(scene, _roles(scene)))
         typer.echo(f"{scene.meta.scene_id} -> {p}")
+        for line in format_warnings(summaries[-1]):
+            typer.echo("  " + line)
     typer.echo(format_set_summary(_write_set_summary(out, summaries)))
 
 

@@ -81,6 +81,7 @@ AGENT_TYPES: dict[str, tuple[AgentType, float, float]] = {
     "construction": (AgentType.STATIC, 1.0, 1.0),
 }
 
+KNOWN_OTHER_TYPES = ("background", "unknown")  # AV2's own types without an agent class
 LANE_TYPES = {"VEHICLE": LaneType.VEHICLE, "BIKE": LaneType.BIKE, "BUS": LaneType.BUS}
 
 REQUIRED_COLUMNS = ("track_id", "object_type", "timestep", "position_x", "position_y",
@@ -118,13 +119,14 @@ def load_av2(parquet_path: str | Path, map_path: str | Path | None = None) -> Sc
     cols = _read_columns(parquet_path)
     map_file = find_map_file(parquet_path) if map_path is None else Path(map_path)
     scene_map = load_av2_map(map_file)
-    agents, ego_index, sid, city = _agents(cols, parquet_path)
+    notes: list[str] = []
+    agents, ego_index, sid, city = _agents(cols, parquet_path, notes)
     if sid is None:
         sid = parquet_path.stem.removeprefix("scenario_")
     meta = SceneMeta(
         scene_id=str(sid), source="av2", scenario_type="Unlabeled", ability=Ability.NONE,
         description=f"Argoverse 2 log in {city}" if city else "Argoverse 2 log",
-        dt=DT, town=city or "",
+        dt=DT, town=city or "", notes=notes,
     )
     return rt.logged_scene(meta, scene_map, agents, ego_index, parquet_path)
 
@@ -180,7 +182,7 @@ def _read_columns(path: Path) -> dict[str, np.ndarray]:
     return out
 
 
-def _agents(cols: dict[str, np.ndarray], path: Path
+def _agents(cols: dict[str, np.ndarray], path: Path, notes: list[str]
             ) -> tuple[AgentTracks, int, str | None, str | None]:
     ts = cols["timestep"]
     if ts.min() < 0:
@@ -212,6 +214,7 @@ def _agents(cols: dict[str, np.ndarray], path: Path
         first_row.setdefault(k, i)
 
     ids, types, length, width, rows_of = [], [], [], [], []
+    dropped: dict[str, list[str]] = {}
     for tid, k in order.items():
         otype = str(cols["object_type"][first_row[k]]).lower()
         if tid == EGO_TRACK_ID:
@@ -219,6 +222,7 @@ def _agents(cols: dict[str, np.ndarray], path: Path
         elif otype in AGENT_TYPES:
             spec = AGENT_TYPES[otype]
         else:
+            dropped.setdefault(otype, []).append(tid)
             continue
         ids.append(tid)
         types.append(int(spec[0]))
@@ -253,6 +257,7 @@ def _agents(cols: dict[str, np.ndarray], path: Path
     agents = AgentTracks.build(ids, types, length, width, states, valid)
     sid = str(cols["scenario_id"][0]) if "scenario_id" in cols else None
     city = str(cols["city"][0]) if "city" in cols else None
+    notes += rt.dropped_notes(dropped, KNOWN_OTHER_TYPES)
     return agents, ids.index(EGO_TRACK_ID), sid, city
 
 

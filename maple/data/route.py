@@ -384,6 +384,18 @@ def ego_route(xy: np.ndarray, yaw: np.ndarray, valid: np.ndarray, lanes: list[La
     return EgoRoute(route=route, route_lanes=dedupe(steps), commands=cmds, lane_steps=steps)
 
 
+def dropped_notes(dropped: dict[str, list[str]], known: tuple[str, ...] = ()) -> list[str]:
+    """One note per object type an importer dropped: how many and which ids (``known``: the
+    format's own types without an agent class; others are called unknown)."""
+    notes = []
+    for otype, oids in sorted(dropped.items()):
+        kind = "type" if otype.lower() in known else "unknown type"
+        more = ", ..." if len(oids) > 8 else ""
+        notes.append(f"dropped {len(oids)} object{'s' * (len(oids) != 1)} of {kind} {otype!r} "
+                     f"(ids {', '.join(oids[:8])}{more})")
+    return notes
+
+
 def logged_scene(meta: SceneMeta, scene_map: SceneMap, agents: AgentTracks, ego_index: int,
                  source: Path) -> Scene:
     """A validated Scene from a real log: the ego's route and commands from its logged path on

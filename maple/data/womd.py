@@ -7,11 +7,15 @@ Agents
     Every object gives per-step ``position`` ({x, y, z}), ``heading`` (radians), ``velocity``
     ({x, y}) and ``valid``, plus ``length``, ``width``, ``type`` and ``id``. Invalid steps hold
     the placeholder -10000: they are never read; the stored values there are copies of the
-    nearest valid step (speed and acceleration 0). A valid step holding the placeholder is an
-    error. Types: vehicle -> car (truck when longer than 7 m), pedestrian, cyclist; other types
-    ("other", "unset") and objects with no valid step are dropped (the ego is always kept, as a
-    car if its type is not one of these). A non-positive length or width (a few WOMD boxes) is
-    replaced by the type's default (car 4.5 x 2.0, pedestrian 0.8 x 0.8, cyclist 2.0 x 0.8).
+    nearest valid step (speed and acceleration 0). A valid step holding the placeholder in any
+    field (position x or y, heading, velocity x or y; or a box size) is an error. Types:
+    vehicle -> car (truck when longer than 7 m), pedestrian, cyclist; other types ("other",
+    "unset", and unknown names, each counted in the scene's ``meta.notes``) and objects with no
+    valid step are dropped (the ego is always kept, as a car if its type is not one of these).
+    Glitches in valid data (a velocity spike, a jump) are kept and flagged by
+    :mod:`maple.scene.plausibility` (``maple scenes info`` counts them). A non-positive length
+    or width (a few WOMD boxes) is replaced by the type's default (car 4.5 x 2.0, pedestrian
+    0.8 x 0.8, cyclist 2.0 x 0.8).
     Speed is ``|velocity|`` signed by its alignment with the heading; acceleration the central
     difference of speed across valid consecutive steps (0 at the edges). The ego is
     ``objects[metadata.sdc_track_index]``.
@@ -71,6 +75,7 @@ CONNECT_DISTANCE = 0.5  # m between a lane's end and its successor's start
 CONNECT_ANGLE = np.deg2rad(60.0)
 STOP_SIGN_RADIUS = 8.0  # m from a stop sign (on the kerb) to the lane end it controls
 
+KNOWN_OTHER_TYPES = ("other", "unset")  # WOMD's own types without an agent class
 AGENT_TYPES = {"vehicle": AgentType.CAR, "pedestrian": AgentType.PEDESTRIAN,
                "cyclist": AgentType.CYCLIST}
 DEFAULT_SIZE = {AgentType.CAR: (4.5, 2.0), AgentType.TRUCK: (10.0, 2.6),
@@ -109,13 +114,15 @@ def load_womd(path: str | Path) -> Scene:
     S = len(r.list(r.key(first, "position", "objects[0]"), "objects[0].position"))
     if S < 1:
         raise r.fail("objects[0].position", "no time steps")
-    agents, ego_index = _agents(objects, sdc, S, r)
+    notes: list[str] = []
+    agents, ego_index = _agents(objects, sdc, S, r, notes)
     scene_map = _map(d, r, S)
     sid = d.get("scenario_id")
     if not isinstance(sid, str) or not sid:
         sid = path.stem
     meta = SceneMeta(scene_id=sid, source="womd", scenario_type="Unlabeled",
-                     ability=Ability.NONE, description=f"Waymo Open Motion scene {sid}", dt=DT)
+                     ability=Ability.NONE, description=f"Waymo Open Motion scene {sid}", dt=DT,
+                     notes=notes)
     return rt.logged_scene(meta, scene_map, agents, ego_index, path)
 
 
@@ -123,8 +130,11 @@ def load_womd(path: str | Path) -> Scene:
 # Agents
 
 
-def _agents(objects: list, sdc: int, S: int, r: FieldReader) -> tuple[AgentTracks, int]:
+def _agents(objects: list, sdc: int, S: int, r: FieldReader, notes: list[str]
+            ) -> tuple[AgentTracks, int]:
+    """The kept objects as tracks and the ego's index; a note per dropped object type."""
     ids, types, length, width, rows, valids = [], [], [], [], [], []
+    dropped: dict[str, list[str]] = {}
     ego_index = -1
     seen: set[str] = set()
     for i, od in enumerate(objects):
@@ -133,6 +143,7 @@ def _agents(objects: list, sdc: int, S: int, r: FieldReader) -> tuple[AgentTrack
         otype = r.str(r.key(od, "type", f), f + ".type")
         atype = AGENT_TYPES.get(otype.lower())
         if atype is None and i != sdc:
+            dropped.setdefault(otype, []).append(str(od.get("id", f"#{i}")))
             continue
         atype = AgentType.CAR if atype is None else atype
         valid_l = r.list(r.key(od, "valid", f), f + ".valid", S, STEPS)
@@ -153,11 +164,16 @@ def _agents(objects: list, sdc: int, S: int, r: FieldReader) -> tuple[AgentTrack
             st[k, 0:2] = r.xy(pos[k], f"{f}.position[{k}]")
             st[k, 2] = r.num(head[k], f"{f}.heading[{k}]")
             vxy[k] = r.xy(vel[k], f"{f}.velocity[{k}]")
-            if st[k, 0] == INVALID_VALUE and st[k, 1] == INVALID_VALUE:
-                raise r.fail(f"{f}.position[{k}]",
-                             "valid step holds the invalid placeholder -10000")
+            for field, vals in (("position", st[k, 0:2]), ("heading", st[k, 2:3]),
+                                ("velocity", vxy[k])):
+                if (vals == INVALID_VALUE).any():
+                    raise r.fail(f"{f}.{field}[{k}]",
+                                 "a valid step holds the invalid placeholder -10000")
         ln = r.num(r.key(od, "length", f), f + ".length")
         wd = r.num(r.key(od, "width", f), f + ".width")
+        if INVALID_VALUE in (ln, wd):
+            raise r.fail(f + (".length" if ln == INVALID_VALUE else ".width"),
+                         "holds the invalid placeholder -10000")
         if atype == AgentType.CAR and ln > TRUCK_LENGTH:
             atype = AgentType.TRUCK
         if ln <= 0 or wd <= 0:
@@ -181,6 +197,7 @@ def _agents(objects: list, sdc: int, S: int, r: FieldReader) -> tuple[AgentTrack
         width.append(wd)
         rows.append(st)
         valids.append(valid)
+    notes += rt.dropped_notes(dropped, KNOWN_OTHER_TYPES)
     agents = AgentTracks.build(ids, types, length, width, np.stack(rows), np.stack(valids))
     return agents, ego_index
 

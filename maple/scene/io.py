@@ -4,7 +4,7 @@ File layout (``schema = "maple.scene"``, ``version = 1``)::
 
     {"schema": "maple.scene", "version": 1,
      "meta":   {"scene_id", "source", "scenario_type", "ability", "description", "seed", "dt",
-                "town"},
+                "town", "notes" (optional: an importer's notes)},
      "map":    {"lanes": [{"id", "type", "centerline", "left_boundary", "right_boundary",
                            "successors", "predecessors", "left_neighbor", "right_neighbor",
                            "is_intersection", "speed_limit"}],
@@ -86,6 +86,7 @@ def scene_to_dict(scene: Scene) -> dict:
             "seed": scene.meta.seed,
             "dt": scene.meta.dt,
             "town": scene.meta.town,
+            **({"notes": list(scene.meta.notes)} if scene.meta.notes else {}),
         },
         "map": {
             "lanes": [
@@ -215,6 +216,8 @@ def scene_from_dict(d: Any) -> Scene:
         seed=r.opt_int(seed, "meta.seed"),
         dt=r.num(r.key(md, "dt", "meta"), "meta.dt"),
         town=r.str(r.key(md, "town", "meta", ""), "meta.town"),
+        notes=[r.str(v, f"meta.notes[{k}]")
+               for k, v in enumerate(r.list(r.key(md, "notes", "meta", []), "meta.notes"))],
     )
 
     S = r.int(r.key(d, "num_steps", ""), "num_steps")

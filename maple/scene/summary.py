@@ -7,6 +7,7 @@ from collections.abc import Callable, Iterable
 
 import numpy as np
 
+from maple.scene.plausibility import motion_warnings
 from maple.scene.types import AgentType, Scene
 
 RoleFn = Callable[[Scene], np.ndarray]
@@ -67,6 +68,8 @@ def scene_summary(scene: Scene, roles: np.ndarray | None = None) -> dict:
             "traffic_lights": len(m.traffic_lights),
             "stop_signs": len(m.stop_signs),
         },
+        "notes": list(scene.meta.notes),
+        "warnings": motion_warnings(scene),
     }
 
 
@@ -94,6 +97,9 @@ def set_summary(summaries: Iterable[dict]) -> dict:
         "agents_by_role": dict(sorted(by_role.items())),
         "duration_s": {"mean": round(float(durations.mean()), 2),
                        "min": float(durations.min()), "max": float(durations.max())},
+        "warnings": {"scenes": sum(1 for s in items if s.get("warnings", {}).get("count")),
+                     "count": sum(s.get("warnings", {}).get("count", 0) for s in items)},
+        "notes": sum(len(s.get("notes", [])) for s in items),
     }
 
 
@@ -122,7 +128,22 @@ def format_summary(s: dict) -> str:
                  f"{e['route_lanes']} route lanes")
     mp = s["map"]
     lines.append("map       " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in mp.items()))
+    lines += format_warnings(s)
     return "\n".join(lines)
+
+
+def format_warnings(s: dict) -> list[str]:
+    """The notes and implausible-motion warnings of one scene summary, as text lines."""
+    lines = [f"note      {n}" for n in s.get("notes", [])]
+    w = s.get("warnings", {})
+    if w.get("count"):
+        kinds = ", ".join(f"{v} {k}" for k, v in w["by_kind"].items())
+        lines.append(f"warnings  {w['count']} implausible motion values on {w['agents']} "
+                     f"agents ({kinds}; the log's data, kept as it is):")
+        lines += [f"          {e}" for e in w["examples"]]
+        if w["count"] > len(w["examples"]):
+            lines.append(f"          ... {w['count'] - len(w['examples'])} more")
+    return lines
 
 
 def format_set_summary(s: dict) -> str:
@@ -140,4 +161,10 @@ def format_set_summary(s: dict) -> str:
         f"{k} {v}" for k, v in s["agents_by_role"].items()))
     d = s["duration_s"]
     lines.append(f"duration:          mean {d['mean']} s (min {d['min']}, max {d['max']})")
+    w = s.get("warnings", {})
+    if w.get("count"):
+        lines.append(f"warnings:          {w['count']} implausible motion values in "
+                     f"{w['scenes']} scenes (`maple scenes info FILE` names them)")
+    if s.get("notes"):
+        lines.append(f"import notes:      {s['notes']} (`maple scenes info FILE` shows them)")
     return "\n".join(lines)

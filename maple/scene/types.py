@@ -312,6 +312,8 @@ class SceneMeta:
     seed: int | None = None
     dt: float = DT
     town: str = ""  # road layout name (generator) or city / map name (real data)
+    notes: list[str] = field(default_factory=list)
+    """What an importer dropped or changed (e.g. objects of unknown type), one line each."""
 
 
 @dataclass

@@ -258,3 +258,27 @@ def test_map_nan_token(tmp_path):
 
 def test_map_not_an_object(tmp_path):
     _expect(_map_copy(tmp_path, "[1, 2, 3]"), "<root>", load_av2_map)
+
+
+def test_corrupted_positions_are_flagged(tmp_path):
+    """A corrupted position (as 200 flipped bytes gave: a 1,465 m jump) imports, and is flagged
+    as implausible motion where it happens; the clean sample has no flag; a dropped type is
+    named in the notes."""
+    from maple.scene.plausibility import implausible_motion
+
+    clean = load_av2(PARQUET, MAP)
+    assert implausible_motion(clean) == []
+    assert any("'background'" in n for n in clean.meta.notes)
+    t = pq.read_table(PARQUET)
+    x = t.column("position_x").to_numpy().copy()
+    tid = t.column("track_id").to_pylist()
+    ts = t.column("timestep").to_numpy()
+    row = next(i for i in range(len(x)) if tid[i] != "AV" and 10 < ts[i] < 90
+               and t.column("object_type")[i].as_py() == "vehicle")
+    x[row] += 1465.0
+    t = t.set_column(t.column_names.index("position_x"), "position_x", pa.array(x))
+    sc = load_av2(_scenario_copy(tmp_path, t))
+    flags = implausible_motion(sc)
+    assert {(f.agent_id, f.kind, f.step) for f in flags} == {
+        (tid[row], "jump", int(ts[row])), (tid[row], "jump", int(ts[row]) + 1)}
+    assert all(f.value > 1000 for f in flags)

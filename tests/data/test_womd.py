@@ -203,6 +203,61 @@ def test_valid_step_with_placeholder(tmp_path, raw):
     _expect(_write(tmp_path, _mutated(raw, fn)), "objects[0].position[4]")
 
 
+@pytest.mark.parametrize("field,value", [
+    ("position", {"x": -10000.0, "y": 5.0, "z": 0.0}),
+    ("position", {"x": 3.0, "y": -10000.0, "z": 0.0}),
+    ("heading", -10000.0),
+    ("velocity", {"x": -10000.0, "y": -10000.0}),
+    ("velocity", {"x": 1.0, "y": -10000.0}),
+])
+def test_placeholder_in_any_field_of_a_valid_step(tmp_path, raw, field, value):
+    """A -10000 anywhere in a valid step is refused, naming the field (it imported as a speed
+    of -14,142 m/s, or a heading wrapped silently)."""
+    k = next(k for k, v in enumerate(raw["objects"][3]["valid"]) if v)
+
+    def fn(d):
+        d["objects"][3][field][k] = value
+    _expect(_write(tmp_path, _mutated(raw, fn)), f"objects[3].{field}[{k}]")
+
+
+def test_unknown_types_are_named_in_the_notes(tmp_path, raw):
+    def fn(d):
+        d["objects"][0]["type"] = "spaceship"
+        d["objects"][1]["type"] = "spaceship"
+    sc = load_womd(_write(tmp_path, _mutated(raw, fn)))
+    ids = [str(raw["objects"][i]["id"]) for i in (0, 1)]
+    assert sc.agents.num_agents == 60 and not set(ids) & set(sc.agents.ids)
+    note = next(n for n in sc.meta.notes if "spaceship" in n)
+    assert "2 objects of unknown type 'spaceship'" in note and all(i in note for i in ids)
+    assert io.loads(io.dumps(sc)).meta.notes == sc.meta.notes  # kept in the scene file
+
+
+def test_glitches_are_kept_and_flagged(tmp_path, raw):
+    """A velocity spike (a real WOMD glitch: logged speed -20 m/s) and a 10^7 m jump at valid
+    steps are imported as they are and counted as implausible motion by `scenes info`."""
+    from maple.scene.plausibility import implausible_motion
+    from maple.scene.summary import format_summary, scene_summary
+
+    assert {f.agent_id for f in implausible_motion(load_womd(SAMPLE))} <= {"114"}
+    obj = next(i for i, o in enumerate(raw["objects"])
+               if o["type"] == "vehicle" and sum(o["valid"]) > 40 and str(o["id"]) != "114")
+    steps = [k for k, v in enumerate(raw["objects"][obj]["valid"]) if v]
+    k_vel, k_pos = steps[10], steps[30]
+
+    def fn(d):
+        o = d["objects"][obj]
+        h = o["heading"][k_vel]
+        o["velocity"][k_vel] = {"x": -20.2 * np.cos(h), "y": -20.2 * np.sin(h)}
+        o["position"][k_pos] = {"x": 1e7, "y": o["position"][k_pos]["y"], "z": 0.0}
+    sc = load_womd(_write(tmp_path, _mutated(raw, fn)))
+    oid = str(raw["objects"][obj]["id"])
+    flags = [f for f in implausible_motion(sc) if f.agent_id == oid]
+    assert {(f.kind, f.step) for f in flags} >= {("speed", k_vel), ("jump", k_pos),
+                                               ("jump", steps[31])}
+    text = format_summary(scene_summary(sc))
+    assert "implausible motion" in text and f"agent {oid}" in text
+
+
 def test_nan_token(tmp_path):
     text = SAMPLE.read_text()
     i = text.index('"heading": [') + len('"heading": [')
