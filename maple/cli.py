@@ -138,12 +138,13 @@ def scenes_import(
     path: Annotated[Path, typer.Argument(help="A scenario file / clip folder, or a folder of "
                                               "them.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder for the scene files.")],
-    fmt: Annotated[str, typer.Option("--format", help="Source format: av2, womd or "
-                                                      "bench2drive.")],
+    fmt: Annotated[str, typer.Option("--format", help="Source format: av2, womd, "
+                                                      "bench2drive or av2-sensor.")],
     file_format: Annotated[str, typer.Option("--file-format", help="json or json.gz.")
                            ] = "json.gz",
 ) -> None:
-    """Import real driving data (Argoverse 2, Waymo Open Motion, Bench2Drive) as scenes."""
+    """Import real driving data (Argoverse 2 scenarios and sensor logs, Waymo Open Motion,
+    Bench2Drive) as scenes."""
     from maple.data.importers import FORMATS, import_scenes
     from maple.scene.io import save_scene
     from maple.scene.summary import format_set_summary, format_warnings, scene_summary

@@ -296,23 +296,37 @@ def _section(r: FieldReader, d: dict, key: str) -> list[tuple[str, dict]]:
     return [(str(k), r.obj(v, f"{key}[{k}]")) for k, v in items]
 
 
-def load_av2_map(path: str | Path) -> SceneMap:
-    """Reads an AV2 ``log_map_archive_*.json`` (lanes, crosswalks, drivable areas)."""
+def load_av2_map(path: str | Path, *, derive_centerlines: bool = False) -> SceneMap:
+    """Reads an AV2 ``log_map_archive_*.json`` (lanes, crosswalks, drivable areas).
+    ``derive_centerlines``: the lanes have boundaries only (sensor-dataset maps); centerlines
+    come from :func:`maple.data.av2_sensor.derive_centerline`."""
     path = Path(path)
     r = FieldReader(path)
     d = r.obj(_read_map_json(path), "<root>")
     lanes: list[Lane] = []
     for k, ld in _section(r, d, "lane_segments"):
         f = f"lane_segments[{k}]"
-        for key in ("id", "centerline", "left_lane_boundary", "right_lane_boundary",
-                    "lane_type", "is_intersection", "successors", "predecessors"):
+        needed = ("id", "left_lane_boundary", "right_lane_boundary", "lane_type",
+                  "is_intersection", "successors", "predecessors")
+        for key in (*needed, *(() if derive_centerlines else ("centerline",))):
             r.key(ld, key, f)
         lt = r.str(ld["lane_type"], f"{f}.lane_type")
+        min_b = 2 if derive_centerlines else 0
+        left = _points(r, ld["left_lane_boundary"], f"{f}.left_lane_boundary", min_b)
+        right = _points(r, ld["right_lane_boundary"], f"{f}.right_lane_boundary", min_b)
+        if derive_centerlines:
+            from maple.data.av2_sensor import derive_centerline
+
+            center = derive_centerline(left, right)
+            if len(center) < 2:
+                raise r.fail(f, "boundaries give a centerline of one point")
+        else:
+            center = _points(r, ld["centerline"], f"{f}.centerline", 2)
         lanes.append(Lane(
             id=r.int(ld["id"], f"{f}.id"),
-            centerline=_points(r, ld["centerline"], f"{f}.centerline", 2),
-            left_boundary=_points(r, ld["left_lane_boundary"], f"{f}.left_lane_boundary", 0),
-            right_boundary=_points(r, ld["right_lane_boundary"], f"{f}.right_lane_boundary", 0),
+            centerline=center,
+            left_boundary=left,
+            right_boundary=right,
             lane_type=LANE_TYPES.get(lt.upper(), LaneType.UNKNOWN),
             successors=r.ints(ld["successors"], f"{f}.successors", skip_null=True),
             predecessors=r.ints(ld["predecessors"], f"{f}.predecessors", skip_null=True),

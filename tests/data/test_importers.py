@@ -30,7 +30,7 @@ needs_real = pytest.mark.skipif(
 
 
 def test_formats():
-    assert FORMATS == ("av2", "womd", "bench2drive")
+    assert FORMATS == ("av2", "womd", "bench2drive", "av2-sensor")
 
 
 def test_unknown_format(tmp_path):
