@@ -139,12 +139,13 @@ def scenes_import(
                                               "them.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder for the scene files.")],
     fmt: Annotated[str, typer.Option("--format", help="Source format: av2, womd, "
-                                                      "bench2drive or av2-sensor.")],
+                                                      "bench2drive, av2-sensor or commonroad "
+                                                      "(needs the commonroad extra).")],
     file_format: Annotated[str, typer.Option("--file-format", help="json or json.gz.")
                            ] = "json.gz",
 ) -> None:
     """Import real driving data (Argoverse 2 scenarios and sensor logs, Waymo Open Motion,
-    Bench2Drive) as scenes."""
+    Bench2Drive, CommonRoad) as scenes."""
     from maple.data.importers import FORMATS, import_scenes
     from maple.scene.io import save_scene
     from maple.scene.summary import format_set_summary, format_warnings, scene_summary

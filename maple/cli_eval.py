@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 import typer
 
 from maple.errors import MapleInputError
@@ -39,6 +40,10 @@ def eval_command(
     ego_mode: Annotated[str, typer.Option(
         "--ego-mode", help="MAPLE's ego planner mode: from the navigation command, or chosen "
                            "by the mode scorer that RL trains.")] = "command",
+    commonroad_solutions: Annotated[Path | None, typer.Option(
+        "--commonroad-solutions", help="Write each driven ego trajectory of a CommonRoad "
+        "planning problem as a CommonRoad solution file in this folder (needs the "
+        "commonroad extra).")] = None,
 ) -> None:
     """Drive every route of a suite in closed loop and print DS, SR, efficiency, comfort,
     multi-ability and open-loop L2 in the paper's layout."""
@@ -57,6 +62,13 @@ def eval_command(
         load_model(checkpoint)  # a clear error here, not one per worker
     routes = get_suite(suite, limit=limit)
     out_dir = out or Path("out/eval") / f"{suite.replace(':', '_').replace('/', '_')}-{policy}"
+    if commonroad_solutions is not None:
+        from maple.data.commonroad import _require
+
+        _require()
+        if commonroad_solutions.exists() and not commonroad_solutions.is_dir():
+            raise MapleInputError("exists and is not a folder", source=commonroad_solutions,
+                                  field="--commonroad-solutions")
     label = name or (policy if policy != "maple" else f"maple ({checkpoint})")
     bar = tqdm(total=len(routes), desc=f"{suite} / {policy}", unit="route", file=sys.stderr,
                disable=None)
@@ -74,6 +86,17 @@ def eval_command(
     load1 = os.getloadavg()
     if log_rerun:
         _log(out_dir / "eval.rrd", outcomes)
+    solutions = []
+    if commonroad_solutions is not None:
+        from maple.data.commonroad import write_solution
+
+        for o in outcomes:
+            if o.scene is not None and o.scene.goal is not None and o.result is not None:
+                r = o.result
+                states = np.stack([r.x, r.y, r.yaw, r.speed, r.accel], 1)
+                solutions.append(write_solution(o.scene, states, r.steer, commonroad_solutions))
+        typer.echo(f"wrote {len(solutions)} CommonRoad solution file(s) to "
+                   f"{commonroad_solutions}")
     res, table_path, table = write_report(out_dir, label, spec, suite, outcomes, seconds,
                                           loadavg=(load0, load1))
     typer.echo(table)

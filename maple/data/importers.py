@@ -8,6 +8,8 @@
 - ``womd``: one GPUDrive JSON file, or a folder of them (``*.json`` directly inside it; the
   Nocturne / GPUDrive index files ``valid_files.json`` and ``invalid_files.json`` are skipped).
 - ``bench2drive``: one clip folder (holding ``anno/``), or a folder of clip folders.
+- ``commonroad``: one CommonRoad XML file, or a folder of them (``*.xml`` at any depth; needs
+  the ``commonroad`` extra).
 - ``av2-sensor``: one Argoverse 2 sensor log folder (holding ``annotations_with_ego.feather``),
   or a folder with such log folders at any depth.
 """
@@ -20,11 +22,12 @@ from pathlib import Path
 from maple.data.av2 import load_av2
 from maple.data.av2_sensor import ANNOTATIONS, is_sensor_log, load_av2_sensor
 from maple.data.bench2drive import load_bench2drive
+from maple.data.commonroad import load_commonroad
 from maple.data.womd import load_womd
 from maple.errors import MapleInputError
 from maple.scene.types import Scene
 
-FORMATS = ("av2", "womd", "bench2drive", "av2-sensor")
+FORMATS = ("av2", "womd", "bench2drive", "av2-sensor", "commonroad")
 WOMD_INDEX_FILES = ("valid_files.json", "invalid_files.json")
 
 LOADERS: dict[str, Callable[[Path], Scene]] = {
@@ -32,6 +35,7 @@ LOADERS: dict[str, Callable[[Path], Scene]] = {
     "womd": load_womd,
     "bench2drive": load_bench2drive,
     "av2-sensor": load_av2_sensor,
+    "commonroad": load_commonroad,
 }
 
 
@@ -72,6 +76,13 @@ def find_sources(fmt: str, path: str | Path) -> list[Path]:
             found = sorted(p for p in path.glob("*.json") if p.is_file() and _visible(p)
                            and p.name not in WOMD_INDEX_FILES)
         what = "no WOMD GPUDrive JSON file (*.json)"
+    elif fmt == "commonroad":
+        if path.is_file():
+            found = [path] if path.suffix == ".xml" else []
+        else:
+            found = sorted(p for p in path.rglob("*.xml") if p.is_file() and _visible(p)
+                           and not p.name.startswith("solution_"))
+        what = "no CommonRoad scenario (*.xml)"
     elif fmt == "av2-sensor":
         if path.is_file():
             found = [path.parent] if path.name == ANNOTATIONS else []

@@ -362,6 +362,19 @@ def commands_from_lanes(xy: np.ndarray, valid: np.ndarray, lane_steps: list[int 
     return cmds
 
 
+def route_point_commands(m: SceneMap, route: np.ndarray, route_lanes: list[int]) -> np.ndarray:
+    """(P,) commands at the points of ``route`` (driven along it, as a logged ego's commands
+    come from its path): the lane of each point among ``route_lanes``, then
+    :func:`maple.data.route.commands_from_lanes`."""
+    lanes = [m.lane(j) for j in route_lanes]
+    d = np.diff(route, axis=0)
+    yaw = np.arctan2(d[:, 1], d[:, 0])
+    yaw = np.concatenate([yaw, yaw[-1:]])
+    valid = np.ones(len(route), bool)
+    steps = lane_per_step(route, yaw, valid, lanes)
+    return commands_from_lanes(route, valid, steps, lanes)
+
+
 @dataclass
 class EgoRoute:
     """The ego's route: ``route`` (P, 2) polyline, ``route_lanes`` lane ids in driving order,

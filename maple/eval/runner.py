@@ -177,9 +177,10 @@ def _run(job: tuple[Route, bool]) -> RouteOutcome:
                        on_step=on_step)
     record = to_record(route.route_id, result, np.asarray(progress))
     l2 = _open_loop_l2(policy, scene)
+    keep = keep_steps or scene.goal is not None  # planning problems: for solution files
     return RouteOutcome(record, route_scores(record), l2, time.perf_counter() - t0,
-                        steps=steps, scene=scene if keep_steps else None,
-                        result=result if keep_steps else None)
+                        steps=steps, scene=scene if keep else None,
+                        result=result if keep else None)
 
 
 def evaluate(routes: Sequence[Route], spec: PolicySpec, *, workers: int = 1,

@@ -26,7 +26,10 @@ Loop, at ``DT = 0.1`` s (10 Hz), step ``k`` at time ``k * DT``:
 Scored route: generated scenes' route polylines run 60 m past where the logged ego gets to
 in the scene's time (a look-ahead for planners), so by default (``route_end="log"``) the route
 to complete ends at the projection of the logged ego's last valid position (at least 5 m);
-``route_end="full"`` scores the whole polyline.
+``route_end="full"`` scores the whole polyline. A scene with a goal region (a planning problem,
+e.g. CommonRoad: the ego has no logged future) is completed when the ego is inside the region
+at a step of its time interval; its route to score ends where the route polyline enters the
+region, and the navigation commands are looked up along the route.
 
 Modules: this one holds the loop, the scored route and the results (and re-exports the
 names below); :mod:`~maple.eval.simconfig` the constants, :mod:`~maple.eval.observation`
@@ -48,7 +51,14 @@ from maple.eval.agents import AgentPaths, step_agents
 from maple.eval.control import ControllerState, WorldPlan, bicycle_step, track_plan
 from maple.eval.expert_policy import ExpertPolicy
 from maple.eval.observation import ConstantVelocityPolicy, Observation, Policy
-from maple.eval.polyline import Segments, dedup, from_ego_frame, project, to_ego_frame
+from maple.eval.polyline import (
+    Segments,
+    dedup,
+    from_ego_frame,
+    point_at,
+    project,
+    to_ego_frame,
+)
 from maple.eval.simconfig import VEHICLES, AgentMode, SimConfig
 from maple.eval.stops import StopPoint, stop_points
 from maple.scene.checks import box_corners, boxes_overlap
@@ -149,7 +159,17 @@ class _Route:
         self.log_valid = ok if len(ok) else np.array([0])
         full = float(self.cum[-1])
         self.length = full
-        if cfg.route_end == "log":
+        self.goal = scene.goal
+        self.point_commands: np.ndarray | None = None
+        if self.goal is not None:  # a planning problem: the route ends where the goal begins
+            s_at = np.arange(0.0, full, 0.5)  # the first route point (every 0.5 m) inside
+            pts = point_at(self.cum, self.pts, s_at)
+            inside = [s for s, p in zip(s_at, pts, strict=True) if self.goal.contains(p)]
+            self.length = float(inside[0]) if inside and inside[0] > 1.0 else full
+            from maple.data.route import route_point_commands
+
+            self.point_commands = route_point_commands(scene.map, self.pts, scene.route_lanes)
+        elif cfg.route_end == "log":
             self.length = float(min(max(self.log_progress[self.log_valid[-1]], 5.0), full))
         self.progress = 0.0
         self.update(scene.ego_states[0, :2], first=True)
@@ -225,6 +245,9 @@ def run_route(scene: Scene, policy: Policy, *, agents: AgentMode = "reactive",
     length_e = float(ag.length[ego])
 
     def command_at(progress: float) -> int:
+        if route.point_commands is not None:  # no logged ego: the commands along the route
+            k = min(int(np.searchsorted(route.cum, progress)), len(route.cum) - 1)
+            return int(route.point_commands[k])
         ok = route.log_valid
         return int(scene.commands[ok[np.argmin(np.abs(route.log_progress[ok] - progress))]])
 
@@ -319,7 +342,12 @@ def run_route(scene: Scene, policy: Policy, *, agents: AgentMode = "reactive",
                     sign_stopped[n] = False
         blocked_steps = blocked_steps + 1 if (ego_next[3] < cfg.stop_speed and not held) else 0
         # termination
-        if prog >= route.length - cfg.completion_margin:
+        if route.goal is not None:
+            done = route.goal.step_start <= k1 <= route.goal.step_end and \
+                route.goal.contains(ego_next[:2])
+        else:
+            done = prog >= route.length - cfg.completion_margin
+        if done:
             termination = "completed"
         elif d_route > cfg.deviation_dist:
             events.append(SimEvent("route_deviation", t1, k1))

@@ -16,7 +16,9 @@ File layout (``schema = "maple.scene"``, ``version = 1``)::
      "agents": [{"id", "type", "length", "width", "behavior", "role", "planner",
                  "x", "y", "yaw", "speed", "accel", "valid"}],
      "ego":    {"index", "route_lanes", "route"},
-     "commands": [...]}
+     "commands": [...],
+     "goal":   {"polygons", "step_start", "step_end", "lane_ids", "problem_id"} (optional:
+               a planning problem's goal region; the ego then has no logged future)}
 
 Enums are stored by name (``"car"``, ``"red"``, ``"lanefollow"``); per-step agent values are
 column lists of length S; ``valid`` is a list of 0/1. A path ending in ``.gz`` is gzip-compressed.
@@ -43,6 +45,7 @@ from maple.scene.types import (
     AgentType,
     Behavior,
     Command,
+    GoalRegion,
     Lane,
     LaneType,
     LightState,
@@ -152,6 +155,10 @@ def scene_to_dict(scene: Scene) -> dict:
             "route": _pts(scene.route),
         },
         "commands": [_name(Command(int(c))) for c in scene.commands],
+        **({"goal": {"polygons": [_pts(p) for p in scene.goal.polygons],
+                     "step_start": scene.goal.step_start, "step_end": scene.goal.step_end,
+                     "lane_ids": list(scene.goal.lane_ids),
+                     "problem_id": scene.goal.problem_id}} if scene.goal is not None else {}),
     }
 
 
@@ -325,9 +332,21 @@ def scene_from_dict(d: Any) -> Scene:
         route=r.points(r.key(ed, "route", "ego"), "ego.route"),
         commands=np.array([int(r.enum(c, Command, f"commands[{k}]"))
                            for k, c in enumerate(cmds)], dtype=np.int8),
+        goal=_goal(r, d["goal"]) if d.get("goal") is not None else None,
     )
     validate_scene(scene)
     return scene
+
+
+def _goal(r: FieldReader, gd: Any) -> GoalRegion:
+    gd = r.obj(gd, "goal")
+    polys = r.list(r.key(gd, "polygons", "goal"), "goal.polygons")
+    return GoalRegion(
+        polygons=[r.points(p, f"goal.polygons[{k}]") for k, p in enumerate(polys)],
+        step_start=r.int(r.key(gd, "step_start", "goal"), "goal.step_start"),
+        step_end=r.int(r.key(gd, "step_end", "goal"), "goal.step_end"),
+        lane_ids=r.ints(r.key(gd, "lane_ids", "goal", []), "goal.lane_ids"),
+        problem_id=r.opt_int(gd.get("problem_id"), "goal.problem_id"))
 
 
 def _decode(d: Any, source: str | Path) -> Scene:

@@ -317,11 +317,38 @@ class SceneMeta:
 
 
 @dataclass
+class GoalRegion:
+    """Where the ego must get to when the scene is a planning problem (CommonRoad) rather than
+    a log: inside one of ``polygons`` ((K, 2) each) at a step in ``[step_start, step_end]``.
+    ``problem_id``: the planning problem's id in its source file (for solution files)."""
+
+    polygons: list[np.ndarray]
+    step_start: int = 0
+    step_end: int = 0
+    lane_ids: list[int] = field(default_factory=list)
+    problem_id: int | None = None
+
+    def contains(self, xy: np.ndarray) -> bool:
+        """Whether point ``xy`` (2,) lies inside (or on) one of the polygons."""
+        return any(_in_polygon(np.asarray(xy, float), p) for p in self.polygons)
+
+
+def _in_polygon(pt: np.ndarray, poly: np.ndarray) -> bool:
+    x, y = pt
+    xs, ys = poly[:, 0], poly[:, 1]
+    xj, yj = np.roll(xs, 1), np.roll(ys, 1)
+    crosses = ((ys > y) != (yj > y)) & (x < (xj - xs) * (y - ys) / np.where(yj == ys, 1e-300,
+                                                                             yj - ys) + xs)
+    return bool(np.count_nonzero(crosses) % 2)
+
+
+@dataclass
 class Scene:
     """One scenario: map, agents, the ego's route and its navigation commands.
 
     ``ego_index`` indexes ``agents``. ``route_lanes`` is the ego's lane sequence (lane ids);
     ``route`` (P, 2) its reference polyline. ``commands`` (S,) int8 :class:`Command`, per step.
+    ``goal``: set when the ego has no logged future but a goal to reach (a planning problem).
     """
 
     meta: SceneMeta
@@ -331,6 +358,7 @@ class Scene:
     route_lanes: list[int]
     route: np.ndarray
     commands: np.ndarray
+    goal: GoalRegion | None = None
 
     @property
     def num_steps(self) -> int:
@@ -476,3 +504,15 @@ def validate_scene(scene: Scene) -> None:
     if scene.commands.shape != (S,):
         _fail("commands", f"expected {S} per-step commands, got {scene.commands.shape}")
     _check_enum(scene.commands, Command, "commands")
+    if scene.goal is not None:
+        g = scene.goal
+        if not g.polygons:
+            _fail("goal.polygons", "a goal region needs at least one polygon")
+        for i, p in enumerate(g.polygons):
+            _check_polyline(p, f"goal.polygons[{i}]", 3)
+        if not 0 <= g.step_start <= g.step_end:
+            _fail("goal.steps", f"expected 0 <= step_start <= step_end, got {g.step_start}, "
+                                f"{g.step_end}")
+        for j in g.lane_ids:
+            if j not in known:
+                _fail("goal.lane_ids", f"refers to unknown lane id {j}")

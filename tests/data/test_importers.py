@@ -30,7 +30,7 @@ needs_real = pytest.mark.skipif(
 
 
 def test_formats():
-    assert FORMATS == ("av2", "womd", "bench2drive", "av2-sensor")
+    assert FORMATS == ("av2", "womd", "bench2drive", "av2-sensor", "commonroad")
 
 
 def test_unknown_format(tmp_path):

@@ -224,3 +224,30 @@ def test_expert_on_generated_scenes(name):
     r = run_route(generate_scene(name, 0), ExpertPolicy()).validate()
     assert not [e for e in r.events if e.kind.startswith("collision")]
     assert r.route_completion > 0.8 and r.off_route_share < 0.05
+
+
+def _goal_scene(x0: float, x1: float, step_start: int, step_end: int) -> Scene:
+    from maple.scene.types import GoalRegion
+
+    sc = make_scene(S=101)
+    valid = sc.agents.valid.copy()
+    valid[0, 1:] = False  # a planning problem: no logged future
+    agents = AgentTracks.build(sc.agents.ids, sc.agents.types, sc.agents.length,
+                               sc.agents.width, sc.agents.states, valid)
+    goal = GoalRegion(polygons=[np.array([[x0, -2.0], [x1, -2.0], [x1, 2.0], [x0, 2.0]])],
+                      step_start=step_start, step_end=step_end, lane_ids=[1])
+    return sc.replace(agents=agents, goal=goal).validate()
+
+
+def test_goal_region_completes_a_planning_problem_in_its_time_window():
+    """A scene with a goal (CommonRoad): completed when the ego is inside the region at a step
+    of its interval; the scored route ends where the route enters the region."""
+    cv = ConstantVelocityPolicy()  # 10 m/s along +x: inside x in [50, 70] from 5.0 s to 7.0 s
+    r = run_route(_goal_scene(50.0, 70.0, 0, 100), cv)
+    assert r.termination == "completed" and r.route_length == pytest.approx(55.0, abs=2.0)
+    assert r.t[-1] == pytest.approx(5.0, abs=0.25)
+    late = run_route(_goal_scene(50.0, 70.0, 60, 100), cv)  # there at 6.0 s: completed then
+    assert late.termination == "completed" and late.t[-1] == pytest.approx(6.0, abs=0.05)
+    missed = run_route(_goal_scene(50.0, 70.0, 80, 100), cv)  # gone by 8.0 s
+    assert missed.termination == "end_of_scene" and missed.progress < missed.route_length + 1e-9
+    assert missed.progress == pytest.approx(missed.route_length)
