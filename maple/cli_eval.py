@@ -16,7 +16,8 @@ from maple.errors import MapleInputError
 
 def eval_command(
     suite: Annotated[str, typer.Option(
-        help="b2d-lite (28 scenario types x 5 held-out seeds), smoke (3 routes) or dir:PATH "
+        help="b2d-lite (28 scenario types x 5 held-out seeds), smoke (3 routes), real (the "
+             "real-data samples of every format, $MAPLE_REAL_DATA) or dir:PATH "
              "(every scene file in a folder, e.g. imported real scenes)")] = "b2d-lite",
     checkpoint: Annotated[Path | None, typer.Option(
         help="A trained model (model.json of a run): needed for --policy maple.")] = None,

@@ -8,6 +8,11 @@
 - ``smoke``: three short routes of different kinds, for tests and CI.
 - ``dir:PATH``: every scene file in a folder (generated, edited or imported real scenes: the
   route is the ego's logged path, the other agents replay or react).
+- ``real``: the real-data samples (``$MAPLE_REAL_DATA``, default ``../shared/data/real`` beside
+  the repository), every format, imported when a worker loads the route: Waymo Open Motion
+  (``womd/``), Argoverse 2 scenarios (``av2/``), Argoverse 2 sensor logs (``av2_sensor/``) and
+  CommonRoad planning problems (``commonroad/``, with the ``commonroad`` extra). Route ids are
+  ``<format>:<file or folder name>``.
 
 A route is ``(route_id, loader)`` where ``loader()`` returns the :class:`Scene`; generated
 scenes are built when a worker needs them (so a suite is cheap to list and to send to worker
@@ -34,7 +39,52 @@ EVAL_DURATION_S = 24.0
 where the logged expert is at the scene's end, so a longer scene takes the route through the
 whole scenario (past the junction, the obstacle, the merge)."""
 SMOKE = (("HighwayCutIn", 0), ("SignalizedJunctionLeftTurn", 1), ("ParkedObstacle", 2))
-SUITES = ("b2d-lite", "smoke")
+SUITES = ("b2d-lite", "smoke", "real")
+REAL_FOLDERS = (("womd", "womd"), ("av2", "av2"), ("av2-sensor", "av2_sensor"),
+                ("commonroad", "commonroad"))
+"""``(format, subfolder)`` of the ``real`` suite, in route order."""
+
+
+def real_data_dir() -> Path:
+    """Where the ``real`` suite's samples are: ``$MAPLE_REAL_DATA`` or ``../shared/data/real``
+    beside the repository."""
+    import os
+
+    env = os.environ.get("MAPLE_REAL_DATA")
+    if env:
+        return Path(env)
+    return Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real"
+
+
+def _imported(fmt: str, path: Path) -> Scene:
+    from maple.data.importers import load_source
+
+    return load_source(fmt, path)
+
+
+def _real_routes() -> list[Route]:
+    root = real_data_dir()
+    if not root.is_dir():
+        raise MapleInputError(f"no real-data folder at {root} (set MAPLE_REAL_DATA)",
+                              field="--suite")
+    from maple.data.importers import find_sources
+
+    routes = []
+    for fmt, sub in REAL_FOLDERS:
+        if not (root / sub).is_dir():
+            continue
+        if fmt == "commonroad":
+            try:
+                import commonroad  # noqa: F401
+            except ImportError:
+                raise MapleInputError("the real suite's CommonRoad scenarios need the optional "
+                                      "extra: pip install 'maple-workbench[commonroad]'",
+                                      field="--suite") from None
+        for src in find_sources(fmt, root / sub):
+            routes.append(Route(f"{fmt}:{src.name}", partial(_imported, fmt, src)))
+    if not routes:
+        raise MapleInputError(f"no real-data samples under {root}", field="--suite")
+    return routes
 
 
 @dataclass(frozen=True)
@@ -61,6 +111,8 @@ def get_suite(name: str, *, limit: int | None = None) -> list[Route]:
                   for t in list_scenario_types()]
     elif name == "smoke":
         routes = [_generated(t, EVAL_SEED_BASE + k) for t, k in SMOKE]
+    elif name == "real":
+        routes = _real_routes()
     elif name.startswith("dir:"):
         root = Path(name[4:])
         if not root.is_dir():

@@ -202,3 +202,21 @@ def test_maple_eval_cli_bad_input(tmp_path):
                            timeout=120)
         assert r.returncode == 2, (args, r.stderr[-1500:])
         assert "Traceback" not in r.stderr and what in r.stderr, (args, r.stderr)
+
+
+def test_real_suite_covers_every_format(tmp_path, monkeypatch):
+    from maple.eval.suites import real_data_dir
+
+    if not real_data_dir().is_dir():
+        pytest.skip(f"real samples not found under {real_data_dir()}")
+    pytest.importorskip("commonroad", reason="the commonroad extra is not installed")
+    routes = get_suite("real")
+    fmts = [r.route_id.split(":")[0] for r in routes]
+    assert fmts == ["womd", "av2", "av2-sensor", "commonroad"]
+    out = evaluate(routes, PolicySpec("cv"))
+    terms = {o.record.route_id.split(":")[0]: o.record.termination for o in out}
+    assert terms["commonroad"] in ("completed", "end_of_log")  # scored against its goal
+    assert all(o.record.route_length > 0 for o in out)
+    monkeypatch.setenv("MAPLE_REAL_DATA", str(tmp_path / "none"))
+    with pytest.raises(MapleInputError, match="MAPLE_REAL_DATA"):
+        get_suite("real")
