@@ -14,6 +14,10 @@ mode, background on the motion head; windows of scenes with seeds from 1,000,000
   the lane area of the sample's map segments (the rewards' drivable-compliance test); goal
   >= 0.95; ``log_react_drivable`` the same test on the logged states (parked cars stand off
   the lanes in the log too; pedestrians and cyclists are left out of both);
+- ``react_on_scene_lanes``: the same agents and steps against the whole scene's lane area
+  (within half a lane's width + 0.5 m of a vehicle lane's centerline, or inside a drivable area
+  polygon; the rewards' test above sees only the sample's nearest map segments);
+  ``log_react_on_scene_lanes`` on the logged states;
 - ``ego_progress_ratio``: the ego's path length over the rollout divided by the logged
   expert's over the same frames, summed over windows; goal within 0.75..1.25;
 - ``collision_rate`` and ``log_collision_rate``: the share of windows where a controlled agent
@@ -40,6 +44,63 @@ import torch
 BIN = Path(sys.executable).parent
 
 
+class _LaneArea:
+    """A scene's lane area: within :data:`LANE_MARGIN` of half a lane's width from any
+    vehicle lane's centerline (width from its boundaries, else 3.5 m), or inside a drivable
+    area polygon."""
+
+    def __init__(self, scene):
+        import numpy as np
+
+        from maple.eval.polyline import Segments
+        from maple.scene.types import LaneType
+
+        lanes = [ln for ln in scene.map.lanes if ln.lane_type != LaneType.BIKE]
+        self.segs = [Segments.of([ln.centerline]) for ln in lanes]
+        self.half = []
+        for ln in lanes:
+            if len(ln.left_boundary) >= 2 and len(ln.right_boundary) >= 2:
+                w = Segments.of([ln.left_boundary]).dist(ln.right_boundary).mean()
+                self.half.append(float(w) / 2)
+            else:
+                self.half.append(1.75)
+        self.areas = [np.asarray(a) for a in scene.map.drivable_areas]
+
+    def contains(self, xy):
+        import numpy as np
+
+        from maple.scene.types import _in_polygon
+
+        ok = np.zeros(len(xy), bool)
+        for seg, h in zip(self.segs, self.half, strict=True):
+            ok |= seg.dist(xy) <= h + LANE_MARGIN
+        for a in self.areas:
+            rest = np.flatnonzero(~ok)
+            ok[rest] = [_in_polygon(p, a) for p in xy[rest]]
+        return ok
+
+
+LANE_MARGIN = 0.5  # m beyond a lane's half width (a vehicle's centre on its lane line)
+
+
+def _on_scene_lanes(b, states, valid, by_id) -> tuple[float, float]:
+    """(steps on the scene's lane area, valid steps) of ego-frame ``states`` (B, N, R, >=2)
+    mapped back to the world through each sample's origin and yaw."""
+    import numpy as np
+
+    on = n = 0.0
+    for i in range(b.batch_size):
+        m = valid[i].numpy()
+        if not m.any():
+            continue
+        p = states[i, ..., :2].double().numpy()[m]
+        c, s_ = np.cos(float(b.yaw[i])), np.sin(float(b.yaw[i]))
+        world = b.origin[i].numpy() + p @ np.array([[c, s_], [-s_, c]])
+        on += float(by_id[b.scene_id[i]].contains(world).sum())
+        n += float(m.sum())
+    return on, n
+
+
 def held_out_figures(checkpoint: str, windows: int = 192, seed: int = 1_000_000,
                      scenes: int | None = None) -> dict[str, float]:
     """The held-out rollout figures of one checkpoint (module docstring)."""
@@ -52,12 +113,14 @@ def held_out_figures(checkpoint: str, windows: int = 192, seed: int = 1_000_000,
 
     model, cfg = load_model(checkpoint)
     scenes = scenes or max(4, min(56, windows // 3))
-    held = generate_scenes(None, scenes, seed, workers=1)
+    held = list(generate_scenes(None, scenes, seed, workers=1))
     ds = SceneWindowDataset(held, cfg.sample, window_step=10)
     idx = list(range(0, len(ds), max(1, len(ds) // windows)))[:windows]
     drv = DESCRIPTOR_NAMES.index("drivable_compliance")
+    by_id = {sc.meta.scene_id: _LaneArea(sc) for sc in held}
     acc = {"ade": 0.0, "cv": 0.0, "wp": 0.0, "drv": 0.0, "drv_n": 0.0, "log_drv": 0.0,
-           "log_drv_n": 0.0, "prog": 0.0, "log_prog": 0.0, "col": 0.0, "log_col": 0.0,
+           "log_drv_n": 0.0, "lane": 0.0, "lane_n": 0.0, "log_lane": 0.0, "log_lane_n": 0.0,
+           "prog": 0.0, "log_prog": 0.0, "col": 0.0, "log_col": 0.0,
            "n": 0.0}
     with torch.inference_mode():
         for i in range(0, len(idx), 32):
@@ -83,6 +146,13 @@ def held_out_figures(checkpoint: str, windows: int = 192, seed: int = 1_000_000,
                 dv = terms.descriptor_valid[:, 1:, drv] & veh
                 acc[key] += float((terms.descriptor[:, 1:, drv] * dv).sum())
                 acc[key + "_n"] += float(dv.sum())
+            # the same agents against the whole scene's lane area (not the sample's segments)
+            for key, st, val in (("lane", tr.states, tr.valid),
+                                 ("log_lane", b.rollout[:, :, :R], b.rollout_valid[:, :, :R])):
+                on, n_ok = _on_scene_lanes(b, st[:, 1:Nc, 1:], val[:, 1:Nc, 1:] & veh[..., None]
+                                           & tr.agent_mask[:, 1:Nc, None], by_id)
+                acc[key] += on
+                acc[key + "_n"] += n_ok
             ego = tr.states[:, 0, :, :2]
             lv = b.rollout_valid[:, 0, :R]
             log = b.rollout[:, 0, :R, :2]
@@ -97,6 +167,8 @@ def held_out_figures(checkpoint: str, windows: int = 192, seed: int = 1_000_000,
             "cv_ade": acc["cv"] / max(acc["wp"], 1.0),
             "react_drivable": acc["drv"] / max(acc["drv_n"], 1.0),
             "log_react_drivable": acc["log_drv"] / max(acc["log_drv_n"], 1.0),
+            "react_on_scene_lanes": acc["lane"] / max(acc["lane_n"], 1.0),
+            "log_react_on_scene_lanes": acc["log_lane"] / max(acc["log_lane_n"], 1.0),
             "ego_progress_ratio": acc["prog"] / max(acc["log_prog"], 1e-6),
             "collision_rate": acc["col"] / n, "log_collision_rate": acc["log_col"] / n}
 
@@ -163,6 +235,7 @@ def main() -> None:
     last = rows.get("rl") or rows.get("sft")
     if last:
         goals["react_drivable_ge_0.95"] = last["react_drivable"] >= 0.95
+        goals["react_on_scene_lanes_ge_0.95"] = last["react_on_scene_lanes"] >= 0.95
         goals["ego_progress_within_25pct"] = abs(last["ego_progress_ratio"] - 1.0) <= 0.25
     if args.closed_loop and "rl" in rows and "sft" in rows:
         rl, sft, cv = rows["rl"], rows["sft"], rows["cv"]
