@@ -16,7 +16,9 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-SCENE_HZ = 10.0  # scene step rate (maple.scene.types.DT = 0.1 s)
+from maple.scene.types import STEPS_PER_SECOND
+
+SCENE_HZ = float(STEPS_PER_SECOND)  # scene step rate, 1 / maple.scene.types.DT
 
 # Raster channel order, shared by the renderer, the tests and the model's encoder.
 RASTER_CHANNELS = (

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from maple.scene.traffic import SceneBuilder
-from maple.scene.types import AgentType, Behavior
+from maple.scene.types import DT, AgentType, Behavior
 
 DENSITY_LEVELS = (("light", 0.55), ("medium", 1.0), ("dense", 1.7))
 DENSITY_P = (0.3, 0.4, 0.3)
@@ -138,7 +138,7 @@ def sidewalk_walkers(ctx: SceneBuilder, names: list[str], count: int, s_range: t
             break
         nm = names[int(ctx.rng.integers(len(names)))]
         r = ctx.walk_route(nm)  # type: ignore[attr-defined]
-        top = min(s_range[1], float(ctx.world.length[r]) - 1.8 * ctx.num_steps * 0.1 - 2.0)
+        top = min(s_range[1], float(ctx.world.length[r]) - 1.8 * ctx.num_steps * DT - 2.0)
         if top <= s_range[0]:
             continue
         s = float(ctx.rng.uniform(s_range[0], top))

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from maple.scene import paths
-from maple.scene.types import Lane, LightState, SceneMap, StopLine, StopSign
+from maple.scene.types import DT, Lane, LightState, SceneMap, StopLine, StopSign
 
 LANE_WIDTH = 3.5
 URBAN_LIMIT = 13.9  # m/s (50 km/h)
@@ -382,7 +382,7 @@ class LightCycle:
         return sum(self.green) + 2 * (self.yellow + self.all_red)
 
 
-def light_states(cycle: LightCycle, num_steps: int, offset_s: float, dt: float = 0.1
+def light_states(cycle: LightCycle, num_steps: int, offset_s: float, dt: float = DT
                  ) -> np.ndarray:
     """Per-step states ``(2, S)`` int8 (:class:`LightState`) of the two phases of ``cycle``,
     starting ``offset_s`` seconds into the cycle. The two phases are never green or yellow at

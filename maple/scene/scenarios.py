@@ -27,7 +27,8 @@ from maple.scene.ambient import (
     straight_traffic,
 )
 from maple.scene.traffic import SceneBuilder, Script
-from maple.scene.types import Ability, AgentType, Behavior
+from maple.scene.types import DT, Ability, AgentType, Behavior
+from maple.scene.types import STEPS_PER_SECOND as HZ
 
 
 @dataclass(frozen=True)
@@ -194,7 +195,7 @@ def _obstacle_scenario(kind: str, two_ways: bool) -> Callable[[ScenarioContext],
                 ctx.add(r, s_obs - 40 + 4.0 * i, vc, AgentType.CYCLIST, Behavior.RULE_COMPLIANT,
                         d=-1.0, overrides=dict(speed_factor=vc, can_overtake=False,
                                                can_change_lanes=False))
-            end = s_obs - 40 + 4.0 * m + vc * ctx.num_steps * 0.1 + 10.0
+            end = s_obs - 40 + 4.0 * m + vc * ctx.num_steps * DT + 10.0
             ctx.words.update(count=m, vc=vc)
         if two_ways:  # oncoming traffic passes first, then leaves a gap to pass in
             straight_traffic(ctx, n, n_opp, LIM * 0.9, base=0.9, skip=(k,),
@@ -251,7 +252,7 @@ def _pedestrian_crossing(ctx: ScenarioContext) -> None:
         wr = up if i % 2 == 0 else down
         p = ctx.add(wr, 0.5 + 0.8 * i, 0.0, AgentType.PEDESTRIAN)
         ctx.agents[p].static = True
-        ctx.scripts.append(Script(agent=p, at_step=max(int((t_arr - ctx.u(3.0, 6.0)) * 10), 1),
+        ctx.scripts.append(Script(agent=p, at_step=max(int((t_arr - ctx.u(3.0, 6.0)) * HZ), 1),
                                   release=True))
     straight_traffic(ctx, n, _n_opp(ctx), LIM * 0.9, base=1.0, skip=(0,))
     lane_flow(ctx, r, s_e - 90.0, s_e - 15.0, v, 0.9)
@@ -272,7 +273,7 @@ def _hard_break_route(ctx: ScenarioContext) -> None:
     lead = ctx.add(r, x_e + 4.7 + gap, v, behavior=Behavior.RULE_COMPLIANT,
                    overrides=dict(can_change_lanes=False, can_overtake=False))
     b = ctx.u(5.5, 7.5)
-    ctx.scripts.append(Script(agent=lead, at_step=int(ctx.u(4.0, 7.0) * 10), a_force=-b,
+    ctx.scripts.append(Script(agent=lead, at_step=int(ctx.u(4.0, 7.0) * HZ), a_force=-b,
                               force_s=v / b + 1.0))
     lane_flow(ctx, r, x_e - 90.0, x_e - 20.0, v, 0.9)
     lane_flow(ctx, r, x_e + 4.7 + gap + 30.0, 330.0, v, 0.7)
@@ -457,13 +458,13 @@ def _junction_turn(turn: str, control: str, arms: str = "ENWS", flow: float = 1.
                 if name in ctx.layout.walk_paths and ctx.rng.random() < 0.8:
                     p = ctx.add(ctx.walk_route(name), 0.5, 0.0, AgentType.PEDESTRIAN)
                     ctx.agents[p].static = True
-                    ctx.scripts.append(Script(agent=p, at_step=int(ctx.u(1.5, 4.0) * 10),
+                    ctx.scripts.append(Script(agent=p, at_step=int(ctx.u(1.5, 4.0) * HZ),
                                               release=True))
         _junction_walkers(ctx, 2.5)
         if ctx.lights is not None:
             gi = [g for g, lg in enumerate(ctx.layout.light_groups)
                   if ctx.h(f"in_{ego_arm}0")[0] in lg.lane_ids][0]
-            t_arr = min(int((arm_len - s_e) / v * 10), ctx.num_steps - 1)
+            t_arr = min(int((arm_len - s_e) / v * HZ), ctx.num_steps - 1)
             state = {1: "red", 2: "yellow", 3: "green"}.get(int(ctx.lights[gi, t_arr]), "green")
             ctx.words.update(light=state)
         ctx.words.update(v=v, dest=dest, arm=ego_arm)

@@ -24,7 +24,7 @@ from maple.scene.expert import (
     route_frame,
 )
 from maple.scene.roads import RoadLayout
-from maple.scene.types import AgentType, Behavior
+from maple.scene.types import DT, AgentType, Behavior
 from maple.scene.world import ExpertWorld
 
 SIZES = {  # (length, width) ranges per type
@@ -182,9 +182,9 @@ class SceneBuilder:
         routes = self.routes_from(lane_id)
         if not routes:
             return
-        t = start_step * 0.1 + float(self.rng.exponential(1.0 / rate))
-        while t < (self.num_steps - 30) * 0.1 and len(self.agents) < MAX_AGENTS:
-            step = int(t / 0.1)
+        t = start_step * DT + float(self.rng.exponential(1.0 / rate))
+        while t < (self.num_steps - 30) * DT and len(self.agents) < MAX_AGENTS:
+            step = int(t / DT)
             p = None if turn_weights is None else np.asarray(turn_weights, float)[:len(routes)]
             r = int(routes[self.rng.choice(len(routes), p=None if p is None else p / p.sum())])
             self.add(r, 0.0, speed * float(self.rng.uniform(0.8, 1.0)),
@@ -199,13 +199,13 @@ class SceneBuilder:
         where the sensor horizon is at their time: at arc length ``s_at(t)`` (t in s; below 0:
         the route's start), so that traffic need not be simulated from far away."""
         routes = [routes] if isinstance(routes, int) else list(routes)
-        t = start_step * 0.1 + float(self.rng.exponential(1.0 / rate))
-        while t < (self.num_steps - 30) * 0.1 and len(self.agents) < MAX_AGENTS:
+        t = start_step * DT + float(self.rng.exponential(1.0 / rate))
+        while t < (self.num_steps - 30) * DT and len(self.agents) < MAX_AGENTS:
             s0 = max(float(s_at(t)), 0.0)
             route = routes[int(self.rng.integers(len(routes)))] if len(routes) > 1 else routes[0]
             self.add(route, s0, speed * float(self.rng.uniform(0.8, 1.0)),
                      AgentType.TRUCK if self.rng.random() < 0.8 * self.truck_p else AgentType.CAR,
-                     Behavior(int(draw_behaviors(self.rng, 1)[0])), spawn_step=int(t / 0.1))
+                     Behavior(int(draw_behaviors(self.rng, 1)[0])), spawn_step=int(t / DT))
             t += max(float(self.rng.exponential(1.0 / rate)), 1.5)
 
     def params(self) -> ExpertParams:
@@ -307,7 +307,7 @@ class SceneBuilder:
         for sc in self.scripts:
             i = sc.agent
             if sc.fired_step >= 0:
-                if sc.a_force is not None and step >= sc.fired_step + int(sc.force_s / 0.1):
+                if sc.a_force is not None and step >= sc.fired_step + int(sc.force_s / DT):
                     st.a_force[i] = np.nan
                 continue
             if not st.active[i] and sc.at_step is None:

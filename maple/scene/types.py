@@ -24,6 +24,9 @@ import numpy as np
 from maple.errors import SceneFormatError
 
 DT = 0.1  # seconds per step (10 Hz)
+STEPS_PER_SECOND = 10
+"""``1 / DT`` as the exact integer (``int(t * STEPS_PER_SECOND)`` and ``int(t / DT)`` differ for
+some ``t``, e.g. 0.3: converting seconds to steps multiplies by this)."""
 
 # Column indices of AgentTracks.states.
 X, Y, YAW, SPEED, ACCEL = range(5)
