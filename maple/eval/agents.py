@@ -9,6 +9,7 @@ import numpy as np
 
 from maple.eval.polyline import dedup, interp_rows
 from maple.eval.simconfig import REPLAYED, AgentMode, SimConfig
+from maple.scene import idm
 from maple.scene.paths import arc_length, resample
 from maple.scene.types import DT, Scene
 
@@ -118,8 +119,7 @@ def _pad_rows(rows: list[np.ndarray]) -> np.ndarray:
 def _idm_interaction(v, v_lead, gap, cfg: SimConfig):
     """IDM interaction acceleration ``a (1 - (s*/gap)^2)`` (broadcasting)."""
     a, b = cfg.agent_accel, cfg.agent_decel
-    s_star = cfg.agent_min_gap + np.maximum(
-        0.0, v * cfg.agent_time_headway + v * (v - v_lead) / (2 * np.sqrt(a * b)))
+    s_star = idm.desired_gap(v, v - v_lead, cfg.agent_time_headway, cfg.agent_min_gap, a, b)
     return a * (1.0 - (s_star / np.maximum(gap, 0.05)) ** 2)
 
 

@@ -8,6 +8,7 @@ import numpy as np
 from maple.eval.observation import Observation
 from maple.eval.polyline import dedup, point_at, points_dist, project, project_many, to_ego_frame
 from maple.eval.stops import stop_points
+from maple.scene import idm
 from maple.scene.paths import arc_length, resample
 from maple.scene.types import DT, AgentType, LightState, Scene
 
@@ -150,8 +151,8 @@ class ExpertPolicy:
             a = a_free
             for s_obs, v_obs, s0 in obstacles:
                 gap = max(s_obs + v_obs * tau - s, 0.05)
-                dyn = v * self.headway + v * (v - v_obs) / (2 * np.sqrt(a_max * b))
-                a = min(a, a_free - a_max * ((s0 + max(0.0, dyn)) / gap) ** 2)
+                s_star = float(idm.desired_gap(v, v - v_obs, self.headway, s0, a_max, b))
+                a = min(a, a_free - a_max * (s_star / gap) ** 2)
             a = max(a, -self.max_decel)
             v = max(v + a * dt, 0.0)
             s += v * dt

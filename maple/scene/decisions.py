@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from maple.scene import idm
+
 
 def time_to_cover(dist, v, a, vmax):
     """Time (s) to travel ``dist`` >= 0 from speed ``v`` accelerating at ``a`` up to ``vmax``."""
@@ -20,14 +22,6 @@ def time_to_cover(dist, v, a, vmax):
     d1 = v * t1 + 0.5 * a * t1 * t1
     t_acc = (-v + np.sqrt(v * v + 2 * a * dist)) / a
     return np.where(dist <= d1, t_acc, t1 + (dist - d1) / vmax)
-
-
-def _idm(v, v0, gap, dv, T, s0, a, b):
-    ratio = v / np.maximum(v0, 0.01)
-    free = np.where(ratio <= 1, a * (1 - ratio ** 4), -np.minimum(b, a * (ratio ** 4 - 1)))
-    s_star = s0 + np.maximum(0.0, v * T + v * dv / (2 * np.sqrt(a * b)))
-    inter = np.where(np.isfinite(gap), -a * (s_star / np.maximum(gap, 0.1)) ** 2, 0.0)
-    return free + inter
 
 
 def _nearest(grp, q, val, mask):
@@ -79,11 +73,11 @@ def lane_change_decisions(world, S, P, lane, cand, ii, jj, q, dsij, hl, lo_j, hi
         VL = np.zeros((n, grp.width))
         VL.ravel()[q] = vlon
         v_a = VL[np.arange(n), ca]
-        a_new = _idm(S.v, v0, ga, S.v - v_a, P.time_headway, P.min_gap, P.max_accel,
+        a_new = idm.acceleration(S.v, v0, ga, S.v - v_a, P.time_headway, P.min_gap, P.max_accel,
                      P.comfort_decel)
         has_f = np.isfinite(gb)
         vf = S.v[jb]
-        a_f_new = _idm(vf, v0[jb], gb, vf - S.v, P.time_headway[jb], P.min_gap[jb],
+        a_f_new = idm.acceleration(vf, v0[jb], gb, vf - S.v, P.time_headway[jb], P.min_gap[jb],
                        P.max_accel[jb], P.comfort_decel[jb])
         a_f_now = S.a[jb]
         safe = ((ga > 1.0) & (gb > 1.0)

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from maple.scene import idm
 from maple.scene.decisions import lane_change_decisions, overtake_decisions, time_to_cover
 from maple.scene.expert_state import (
     FLOAT_FIELDS,
@@ -115,14 +116,6 @@ def poses_of(world: ExpertWorld, route, s, d, d_rate, odo, v, a, weave, phase) -
     yaw = np.arctan2(t[:, 1], t[:, 0]) + np.arctan2(rate, np.maximum(v, 2.0))
     yaw = (yaw + np.pi) % (2 * np.pi) - np.pi
     return np.stack([xy[:, 0], xy[:, 1], yaw, v, a], axis=1)
-
-
-def _idm_term(v, gap, dv, T, s0, a, b):
-    """IDM interaction term ``-a (s*/gap)^2`` (0 for an infinite gap)."""
-    s_star = s0 + np.maximum(0.0, v * T + v * dv / (2 * np.sqrt(a * b)))
-    with np.errstate(invalid="ignore"):
-        term = -a * (s_star / np.maximum(gap, 0.1)) ** 2
-    return np.where(np.isfinite(gap), term, 0.0)
 
 
 def desired_speed(world: ExpertWorld, state: ExpertState, params: ExpertParams,
@@ -345,7 +338,7 @@ def expert_step(world: ExpertWorld, state: ExpertState, params: ExpertParams, st
                      np.where(world.dead_end[r], world.length[r] - front, np.inf)])
     dvs = np.stack([v - v_l, v, v, v])
     s0s = np.stack([s0, np.full(n, STOP_GAP), np.full(n, STOP_GAP), np.full(n, STOP_GAP)])
-    t_lead, t_stop, t_yield, t_end = _idm_term(v, gaps, dvs, T, s0s, am, bc)
+    t_lead, t_stop, t_yield, t_end = idm.interaction(v, gaps, dvs, T, s0s, am, bc)
     t_lead = np.minimum(t_lead, t_end)
     a_cur = a_free + t_lead
     a_cmd = a_free + np.minimum(np.minimum(t_lead, t_stop), t_yield)
