@@ -70,6 +70,8 @@ def test_learning_and_closed_loop_trace_scripts(tmp_path):
     for st in ("pretrain", "sft", "rl"):
         row = doc["rows"][st]
         assert row["windows"] == 8 and 0 <= row["react_drivable"] <= 1
+        assert 0 <= row["react_on_scene_lanes"] <= 1
+        assert row["log_react_on_scene_lanes"] >= 0.9  # logged vehicles drive on the lanes
         assert row["ego_ade"] > 0 and row["cv_ade"] > 0 and row["ego_progress_ratio"] >= 0
     assert 0 <= doc["rows"]["rl"]["ds"] <= 100 and "ds" not in doc["rows"]["pretrain"]
     assert (tmp_path / "learning" / "learning.json").exists()
