@@ -70,6 +70,9 @@ def scene_summary(scene: Scene, roles: np.ndarray | None = None) -> dict:
         },
         "notes": list(scene.meta.notes),
         "warnings": motion_warnings(scene),
+        **({"goal": {"polygons": len(scene.goal.polygons), "step_start": scene.goal.step_start,
+                     "step_end": scene.goal.step_end, "lanes": len(scene.goal.lane_ids),
+                     "problem_id": scene.goal.problem_id}} if scene.goal is not None else {}),
     }
 
 
@@ -128,6 +131,11 @@ def format_summary(s: dict) -> str:
                  f"{e['route_lanes']} route lanes")
     mp = s["map"]
     lines.append("map       " + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in mp.items()))
+    g = s.get("goal")
+    if g:
+        lines.append(f"goal      planning problem {g['problem_id']}: no logged future; reach the "
+                     f"goal region ({g['polygons']} polygons, {g['lanes']} lanes) at steps "
+                     f"{g['step_start']}..{g['step_end']}")
     lines += format_warnings(s)
     return "\n".join(lines)
 

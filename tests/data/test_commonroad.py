@@ -98,6 +98,9 @@ def test_facts_match_an_independent_parse(scene, root):
     assert scene.route_lanes[-1] in scene.goal.lane_ids
     assert np.hypot(*(scene.route[0] - ag.states[0, 0, :2])) < 3.0
     assert io.dumps(io.loads(io.dumps(scene))) == io.dumps(scene)
+    from maple.scene.summary import format_summary, scene_summary
+
+    assert "planning problem 603" in format_summary(scene_summary(scene))
 
 
 def test_closed_loop_and_solution_file_round_trip(tmp_path):
