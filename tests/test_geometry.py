@@ -612,3 +612,21 @@ def test_light_state_table_on_tiny_scene():
     rows = scene.map.lane_index()
     assert (table[rows[0]] == LightState.GREEN).all()
     assert (table[rows[1]] == LightState.UNKNOWN).all()
+
+
+def test_numpy_wrap_angle_is_the_torch_one_bit_for_bit():
+    """maple.scene.paths.wrap_angle (importers, samples, edits) and the torch kernel agree."""
+    import math
+
+    import numpy as np
+    import torch
+
+    from maple.geometry import wrap_angle as wrap_t
+    from maple.scene.paths import wrap_angle as wrap_np
+
+    a = np.concatenate([np.random.default_rng(0).uniform(-50, 50, 2000),
+                        [math.pi, -math.pi, 3 * math.pi, -3 * math.pi, 0.0, -1e-17, 1e-17]])
+    w = wrap_np(a)
+    assert np.array_equal(w, wrap_t(torch.from_numpy(a)).numpy())
+    assert (w > -math.pi).all() and (w <= math.pi).all()
+    assert w[-7] == math.pi and w[-6] == math.pi  # (-pi, pi]: -pi maps to pi

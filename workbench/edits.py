@@ -41,6 +41,7 @@ import torch
 from maple.errors import MapleInputError
 from maple.geometry import pairwise_overlap, points_in_any_polygon, project_to_polyline
 from maple.scene.io import save_scene
+from maple.scene.paths import wrap_angle
 from maple.scene.types import (
     ACCEL,
     SPEED,
@@ -201,12 +202,6 @@ def _copy_agents(agents: AgentTracks) -> AgentTracks:
     return agents.select(slice(None))
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    """Angles wrapped to (-pi, pi]."""
-    out = math.pi - np.remainder(math.pi - np.asarray(a, np.float64), 2 * math.pi)
-    return np.where(out <= -math.pi, out + 2 * math.pi, out)
-
-
 def _along(points: np.ndarray, yaws: np.ndarray, s: np.ndarray, start_yaw: float
            ) -> tuple[np.ndarray, np.ndarray]:
     """Poses at arc lengths ``s`` (K,) along the path ``points`` (P, 2) whose headings are
@@ -217,7 +212,7 @@ def _along(points: np.ndarray, yaws: np.ndarray, s: np.ndarray, start_yaw: float
     s = np.asarray(s, np.float64)
     if len(points) < 2:  # a stationary path: straight on along the start heading
         d = np.array([math.cos(start_yaw), math.sin(start_yaw)])
-        return points[0] + s[:, None] * d, np.full(len(s), _wrap(start_yaw))
+        return points[0] + s[:, None] * d, np.full(len(s), wrap_angle(start_yaw))
     cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
     xy = np.stack([np.interp(s, cum, points[:, 0]), np.interp(s, cum, points[:, 1])], -1)
     yaw = np.interp(s, cum, yaws)
@@ -227,7 +222,7 @@ def _along(points: np.ndarray, yaws: np.ndarray, s: np.ndarray, start_yaw: float
             h = math.atan2(a[1], a[0])
             xy[sel] = base + (s[sel] - ref)[:, None] * np.array([math.cos(h), math.sin(h)])
             yaw[sel] = h
-    return xy, _wrap(yaw)
+    return xy, wrap_angle(yaw)
 
 
 def _lane_path(scene: Scene, lane_id: int, length: float) -> np.ndarray:
@@ -296,7 +291,7 @@ def _move(scene: Scene, e: MoveAgent) -> tuple[AgentTracks, str | None]:
     rx, ry = st[:, 0] - x0, st[:, 1] - y0
     st[:, 0] = x + c * rx - s * ry
     st[:, 1] = y + s * rx + c * ry
-    st[:, YAW] = _wrap(st[:, YAW] + dyaw)
+    st[:, YAW] = wrap_angle(st[:, YAW] + dyaw)
     return ag, ag.ids[i]
 
 

@@ -24,6 +24,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from maple.data.config import SampleConfig
+from maple.scene.paths import wrap_angle
 from maple.scene.types import SceneMap
 
 DENSE_SPACING = 1.0  # metres between lookup points along a lane
@@ -105,11 +106,6 @@ def light_state_table(m: SceneMap, num_steps: int) -> np.ndarray:
     if not m.traffic_lights:
         return np.zeros((0, num_steps), np.int64)
     return np.stack([tl.states for tl in m.traffic_lights]).astype(np.int64)
-
-
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Angles wrapped to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
 
 
 @dataclass

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from maple.errors import SceneFormatError
+from maple.scene.paths import wrap_angle
 from maple.scene.types import (
     AgentTracks,
     Command,
@@ -55,13 +56,6 @@ INFERRED_TURN_ANGLE = np.deg2rad(45.0)  # for maps without intersection flags
 INFERRED_TURN_MAX_LENGTH = 50.0  # m
 LOOKAHEAD = 15.0  # m along the ego's path for commands
 ROUTE_SPACING = 1.0  # m between consecutive route polyline points
-
-
-def wrap_angle(a: np.ndarray | float) -> np.ndarray:
-    """Angles wrapped to (-pi, pi]."""
-    a = np.asarray(a, dtype=np.float64)
-    w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi
-    return np.where(w == -np.pi, np.pi, w)
 
 
 def signed_speed(vx: np.ndarray, vy: np.ndarray, yaw: np.ndarray) -> np.ndarray:

@@ -1,12 +1,30 @@
-"""Small numpy polyline helpers for building road layouts and expert lane paths.
+"""Small numpy geometry helpers: polylines for road layouts and expert lane paths, and the
+numpy angle wrap.
 
 Polylines are ``(P, 2)`` float64 arrays of ``[x, y]`` in metres. These helpers are numpy-only
-(the generator runs on numpy; :mod:`maple.geometry` holds the batched torch kernels).
+(the generator, the importers and the workbench's edits run on numpy, without importing torch;
+:mod:`maple.geometry` holds the batched torch kernels).
+
+:func:`wrap_angle` (to (-pi, pi]) uses the formula of :func:`maple.geometry.transforms.wrap_angle`
+so that numpy and torch agree bit for bit; the importers, the samples and the edits use it. The
+generator keeps its inline ``(a + pi) % 2 pi - pi`` ([-pi, pi)): its output is pinned byte for
+byte by ``tests/scene/test_reference.py``, and the two conventions differ at exactly pi (a road
+heading due west).
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+TWO_PI = 2.0 * math.pi
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray:
+    """Angles wrapped to (-pi, pi] (float64 array; any shape)."""
+    out = math.pi - np.remainder(math.pi - np.asarray(a, np.float64), TWO_PI)
+    return np.where(out <= -math.pi, out + TWO_PI, out)
 
 
 def arc_length(pts: np.ndarray) -> np.ndarray:
