@@ -134,7 +134,6 @@ def load_commonroad(path: str | Path) -> Scene:
         raise SceneFormatError(f"time step {scenario.dt} s: only 0.1 s (10 Hz) scenarios are "
                                "supported", source=path, field="dt")
     notes: list[str] = []
-    scene_map = _map(scenario.lanelet_network, 1, notes)  # lights filled below (S known)
     pp_dict = problems.planning_problem_dict if problems is not None else {}
     if not pp_dict:
         raise SceneFormatError("no planning problem (the ego is the vehicle to be planned)",
@@ -186,7 +185,7 @@ def load_commonroad(path: str | Path) -> Scene:
         rows.append(st)
         valids.append(v)
     agents = AgentTracks.build(ids, types, length, width, np.stack(rows), np.stack(valids))
-    scene_map = _map(scenario.lanelet_network, S, [])
+    scene_map = _map(scenario.lanelet_network, S)  # lights need S
     goal_lanes = sorted({int(j) for js in (getattr(pp.goal, "lanelets_of_goal_position", None)
                                            or {}).values() for j in js}
                         & {ln.id for ln in scene_map.lanes})
@@ -230,7 +229,7 @@ def _value(enum_or_str: Any) -> str:
     return str(getattr(enum_or_str, "value", enum_or_str))
 
 
-def _map(net: Any, S: int, notes: list[str]) -> SceneMap:
+def _map(net: Any, S: int) -> SceneMap:
     lanelets = list(net.lanelets)
     skip_types = {"crosswalk", "sidewalk"}
     intersection_lanes: set[int] = set()
