@@ -52,7 +52,7 @@ class _LaneArea:
     def __init__(self, scene):
         import numpy as np
 
-        from maple.eval.polyline import Segments
+        from maple.geometry.planar import Segments
         from maple.scene.types import LaneType
 
         lanes = [ln for ln in scene.map.lanes if ln.lane_type != LaneType.BIKE]

@@ -14,8 +14,6 @@ from shapely import affinity
 from shapely.geometry import LineString, Point, Polygon, box
 
 from maple import geometry as g
-from maple.scene.types import LightState, SceneMap, TrafficLight
-from tests.helpers import straight_lane, tiny_scene
 
 F64 = torch.float64
 AREA_EPS = 1e-12  # shapely reference: overlap means intersection area above this (m^2)
@@ -571,58 +569,15 @@ def test_numpy_inputs_accepted():
     assert g.box_corners(c, np.zeros(2), 4.5, 2.0).dtype == F64
 
 
-# ------------------------------------------------------------------------------------------
-# Traffic lights
-
-
-def test_light_state_table_and_lookup():
-    S = 5
-    lanes = [straight_lane(i, 3.5 * i) for i in range(4)]
-    red_then_green = np.array([1, 1, 3, 3, 3], np.int8)
-    yellow = np.full(S, int(LightState.YELLOW), np.int8)
-    lights = [
-        TrafficLight(0, np.zeros(2), np.zeros(2), [0, 1], red_then_green),
-        TrafficLight(1, np.zeros(2), np.zeros(2), [1, 99], yellow),  # 99: not in the table
-    ]
-    m = SceneMap(lanes=lanes, traffic_lights=lights)
-    table = g.light_state_table(m)
-    assert table.shape == (4, S) and table.dtype == np.int8
-    assert table[0].tolist() == red_then_green.tolist()
-    assert table[1].tolist() == [1, 1, 2, 2, 2]  # the most restrictive of red/green and yellow
-    assert (table[2:] == LightState.UNKNOWN).all()
-    lane_idx = np.array([[0, 1, 3, -1]])
-    steps = np.array([[0], [4]])
-    got = g.light_state_at(table, lane_idx, steps)
-    assert got.tolist() == [[1, 1, 0, 0], [3, 2, 0, 0]]
-    assert int(g.light_state_at(table, 0, 2)) == LightState.GREEN
-    with pytest.raises(IndexError):
-        g.light_state_at(table, 0, S)
-    # chosen rows (and a repeated id), and a map without lights
-    sub = g.light_state_table(m, lane_ids=[1, 3, 1])
-    assert sub.tolist() == [table[1].tolist(), table[3].tolist(), table[1].tolist()]
-    empty = g.light_state_table(SceneMap(lanes=lanes))
-    assert empty.shape == (4, 1)
-    assert g.light_state_at(empty, [0, 2], 37).tolist() == [0, 0]
-    assert g.light_state_table(SceneMap(lanes=lanes), num_steps=S).shape == (4, S)
-
-
-def test_light_state_table_on_tiny_scene():
-    scene = tiny_scene(num_steps=11)
-    table = g.light_state_table(scene.map)
-    rows = scene.map.lane_index()
-    assert (table[rows[0]] == LightState.GREEN).all()
-    assert (table[rows[1]] == LightState.UNKNOWN).all()
-
-
 def test_numpy_wrap_angle_is_the_torch_one_bit_for_bit():
-    """maple.scene.paths.wrap_angle (importers, samples, edits) and the torch kernel agree."""
+    """maple.geometry.planar.wrap_angle (numpy) and the torch kernel agree."""
     import math
 
     import numpy as np
     import torch
 
     from maple.geometry import wrap_angle as wrap_t
-    from maple.scene.paths import wrap_angle as wrap_np
+    from maple.geometry.planar import wrap_angle as wrap_np
 
     a = np.concatenate([np.random.default_rng(0).uniform(-50, 50, 2000),
                         [math.pi, -math.pi, 3 * math.pi, -3 * math.pi, 0.0, -1e-17, 1e-17]])

@@ -40,8 +40,8 @@ import torch
 
 from maple.errors import MapleInputError
 from maple.geometry import pairwise_overlap, points_in_any_polygon, project_to_polyline
+from maple.geometry.planar import arc_length, polyline_length, wrap_angle
 from maple.scene.io import save_scene
-from maple.scene.paths import wrap_angle
 from maple.scene.types import (
     ACCEL,
     SPEED,
@@ -213,7 +213,7 @@ def _along(points: np.ndarray, yaws: np.ndarray, s: np.ndarray, start_yaw: float
     if len(points) < 2:  # a stationary path: straight on along the start heading
         d = np.array([math.cos(start_yaw), math.sin(start_yaw)])
         return points[0] + s[:, None] * d, np.full(len(s), wrap_angle(start_yaw))
-    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    cum = arc_length(points)
     xy = np.stack([np.interp(s, cum, points[:, 0]), np.interp(s, cum, points[:, 1])], -1)
     yaw = np.interp(s, cum, yaws)
     for end, sel, base, ref in ((0, s < 0, points[0], 0.0), (-1, s > cum[-1], points[-1], cum[-1])):
@@ -229,12 +229,12 @@ def _lane_path(scene: Scene, lane_id: int, length: float) -> np.ndarray:
     """The centerline of ``lane_id`` followed by its first successors until ``length`` (m)."""
     lane = scene.map.lane(lane_id)
     parts, seen = [lane.centerline], {lane_id}
-    total = float(np.linalg.norm(np.diff(lane.centerline, axis=0), axis=1).sum())
+    total = polyline_length(lane.centerline)
     while total < length and lane.successors and lane.successors[0] not in seen:
         lane = scene.map.lane(lane.successors[0])
         seen.add(lane.id)
         parts.append(lane.centerline[1:])
-        total += float(np.linalg.norm(np.diff(lane.centerline, axis=0), axis=1).sum())
+        total += polyline_length(lane.centerline)
     return np.concatenate(parts, axis=0)
 
 
@@ -304,7 +304,7 @@ def _speed(scene: Scene, e: SetSpeed) -> tuple[AgentTracks, str | None]:
     steps = np.flatnonzero(ag.valid[i])  # (K,) valid steps, steps[0] == k
     st = ag.states[i]
     pts, yaws = st[steps, :2], st[steps, YAW]
-    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    cum = arc_length(pts)
     if e.scale is not None:
         f = _finite(e.agent_id, "speed_scale", e.scale, minimum=0.0)
         s = f * cum
@@ -341,7 +341,7 @@ def _add(scene: Scene, e: AddAgent) -> tuple[AgentTracks, str | None]:
         lane = scene.map.lane(int(e.lane_id))
     except (KeyError, TypeError, ValueError):
         raise _fail(agent_id, "lane_id", f"unknown lane id {e.lane_id!r}") from None
-    lane_len = float(np.linalg.norm(np.diff(lane.centerline, axis=0), axis=1).sum())
+    lane_len = polyline_length(lane.centerline)
     if arc > lane_len:
         raise _fail(agent_id, "arc_length", f"{arc} m is past the lane's end ({lane_len:.2f} m)")
     S, dt = scene.num_steps, scene.meta.dt

@@ -107,11 +107,11 @@ def derive_centerline(left: np.ndarray, right: np.ndarray, spacing: float = 1.0)
     """The centerline between a lane's left and right boundaries: both resampled to the same
     number of points evenly spaced by arc length (about ``spacing`` metres apart, at least 2),
     then averaged point by point (how AV2's own tools derive it)."""
-    from maple.data.mapindex import resample
+    from maple.geometry.planar import resample_count
 
     length = max(rt.polyline_length(left), rt.polyline_length(right))
     n = int(np.clip(np.ceil(length / spacing) + 1, 2, 1000))
-    return rt.dedupe_points((resample(left, n) + resample(right, n)) / 2.0)
+    return rt.dedupe_points((resample_count(left, n) + resample_count(right, n)) / 2.0)
 
 
 def _read(path: Path, columns: tuple[str, ...]) -> dict[str, np.ndarray]:

@@ -59,6 +59,7 @@ import numpy as np
 
 from maple.data import route as rt
 from maple.errors import MapleInputError, SceneFormatError
+from maple.geometry.planar import project_many
 from maple.scene.types import (
     DT,
     Ability,
@@ -327,16 +328,12 @@ def _lanes_at(m: SceneMap, points: list[np.ndarray], heading: float | None = Non
         best = []
         for ln in m.lanes:
             c = ln.centerline
-            seg = np.diff(c, axis=0)
-            rel = p - c[:-1]
-            tt = np.clip((rel * seg).sum(1) / np.maximum((seg ** 2).sum(1), 1e-12), 0, 1)
-            d = np.hypot(*(c[:-1] + tt[:, None] * seg - p).T)
-            k = int(np.argmin(d))
+            _, d, k = project_many(np.asarray(p, float)[None], c)
             if heading is not None:
-                h = np.arctan2(seg[k, 1], seg[k, 0])
+                h = np.arctan2(*(c[k[0] + 1] - c[k[0]])[::-1])
                 if np.cos(h - heading) < 0.5:
                     continue
-            best.append((float(d[k]), ln.id))
+            best.append((float(d[0]), ln.id))
         best.sort()
         if best and best[0][0] < 3.0:
             out += [j for d, j in best if d <= best[0][0] + 0.5]

@@ -24,80 +24,17 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from maple.data.config import SampleConfig
-from maple.scene.paths import wrap_angle
+from maple.geometry.planar import (
+    arc_length,
+    interp_polyline,
+    lane_controls,
+    project,
+    split_polyline,
+    wrap_angle,
+)
 from maple.scene.types import SceneMap
 
 DENSE_SPACING = 1.0  # metres between lookup points along a lane
-
-
-def arclength(pts: np.ndarray) -> np.ndarray:
-    """Cumulative arc length (P,) of a polyline (P, 2), starting at 0."""
-    if len(pts) == 0:
-        return np.zeros(0)
-    d = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    return np.concatenate([[0.0], np.cumsum(d)])
-
-
-def interp_polyline(pts: np.ndarray, s: np.ndarray, cum: np.ndarray | None = None) -> np.ndarray:
-    """Points (..., 2) at arc positions ``s`` (...) along ``pts`` (P, 2).
-
-    Positions before 0 or past the end extrapolate along the first / last segment's direction,
-    so the result is always a straight continuation of the line. A degenerate polyline (zero
-    length) returns its first point everywhere.
-    """
-    cum = arclength(pts) if cum is None else cum
-    s = np.asarray(s, dtype=np.float64)
-    total = cum[-1] if len(cum) else 0.0
-    if len(pts) < 2 or total <= 1e-9:
-        return np.broadcast_to(pts[0], (*s.shape, 2)).copy()
-    # drop zero-length pieces so np.interp sees increasing abscissae
-    keep = np.concatenate([[True], np.diff(cum) > 1e-9])
-    p, c = pts[keep], cum[keep]
-    out = np.stack([np.interp(s, c, p[:, 0]), np.interp(s, c, p[:, 1])], axis=-1)
-    d0 = (p[1] - p[0]) / (c[1] - c[0])
-    d1 = (p[-1] - p[-2]) / (c[-1] - c[-2])
-    lo, hi = s < 0.0, s > c[-1]
-    if np.any(lo):
-        out[lo] = p[0] + s[lo, None] * d0
-    if np.any(hi):
-        out[hi] = p[-1] + (s[hi, None] - c[-1]) * d1
-    return out
-
-
-def resample(pts: np.ndarray, n: int) -> np.ndarray:
-    """``n`` points evenly spaced by arc length along ``pts`` (P, 2), ends included."""
-    cum = arclength(pts)
-    return interp_polyline(pts, np.linspace(0.0, cum[-1] if len(cum) else 0.0, n), cum)
-
-
-def split_polyline(pts: np.ndarray, max_len: float, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Cut ``pts`` into equal pieces at most ``max_len`` long, each resampled to ``n`` points.
-
-    Returns ``(pieces (K, n, 2), starts (K + 1,))`` where ``starts`` are the arc positions of the
-    cuts (0 and the total length included).
-    """
-    cum = arclength(pts)
-    total = float(cum[-1]) if len(cum) else 0.0
-    k = max(1, math.ceil(total / max_len - 1e-9))
-    starts = np.linspace(0.0, total, k + 1)
-    s = starts[:-1, None] + (starts[1:] - starts[:-1])[:, None] * np.linspace(0.0, 1.0, n)
-    return interp_polyline(pts, s, cum), starts
-
-
-def project_point(pts: np.ndarray, q: np.ndarray, cum: np.ndarray | None = None
-                  ) -> tuple[float, float]:
-    """(arc position, distance) of the closest point of polyline ``pts`` (P, 2) to ``q`` (2,).
-
-    ``cum`` is ``arclength(pts)`` when the caller has it cached."""
-    a, b = pts[:-1], pts[1:]
-    ab = b - a
-    den = np.maximum((ab**2).sum(1), 1e-12)
-    u = np.clip(((q - a) * ab).sum(1) / den, 0.0, 1.0)
-    proj = a + u[:, None] * ab
-    d = np.linalg.norm(proj - q, axis=1)
-    i = int(np.argmin(d))
-    cum = arclength(pts) if cum is None else cum
-    return float(cum[i] + u[i] * math.sqrt(den[i])), float(d[i])
 
 
 def light_state_table(m: SceneMap, num_steps: int) -> np.ndarray:
@@ -158,7 +95,7 @@ class MapIndex:
         pt_xy, pt_lane, pt_s, pt_head = [], [], [], []
         for li, lane in enumerate(m.lanes):
             c = lane.centerline
-            cum = arclength(c)
+            cum = arc_length(c)
             total = float(cum[-1])
             segs, starts = split_polyline(c, config.segment_length, P)
             seg_start.append(len(pieces))
@@ -172,8 +109,8 @@ class MapIndex:
             has_b.extend([ok] * len(segs))
             if ok:  # every piece's boundaries at once (the same values as piece by piece)
                 lb, rb = lane.left_boundary, lane.right_boundary
-                lefts.extend(interp_polyline(lb, frac * arclength(lb)[-1]))
-                rights.extend(interp_polyline(rb, frac * arclength(rb)[-1]))
+                lefts.extend(interp_polyline(lb, frac * arc_length(lb)[-1]))
+                rights.extend(interp_polyline(rb, frac * arc_length(rb)[-1]))
             else:
                 lefts.extend(segs.copy())
                 rights.extend(segs.copy())
@@ -188,21 +125,17 @@ class MapIndex:
             pt_head.append(np.arctan2(d[:, 1], d[:, 0]))
 
         Nl, S = len(m.lanes), num_steps
-        lane_pos = m.lane_index()
         lane_light = np.full(Nl, -1, np.int64)
         lane_light_s = np.full(Nl, np.nan)
         lane_sign_s = np.full(Nl, np.nan)
-        for i, tl in enumerate(m.traffic_lights):
-            for lid in tl.lane_ids:
-                j = lane_pos[lid]
-                if lane_light[j] < 0:
-                    lane_light[j] = i
-                    lane_light_s[j] = project_point(m.lanes[j].centerline, tl.stop_point)[0]
-        for ss in m.stop_signs:
-            for lid in ss.lane_ids:
-                j = lane_pos[lid]
-                if np.isnan(lane_sign_s[j]):
-                    lane_sign_s[j] = project_point(m.lanes[j].centerline, ss.position)[0]
+        for c in lane_controls(m):  # a lane's first light and first sign
+            lane = m.lanes[c.lane]
+            if c.kind == "light" and lane_light[c.lane] < 0:
+                lane_light[c.lane] = c.index
+                lane_light_s[c.lane] = project(m.traffic_lights[c.index].stop_point,
+                                               lane.centerline)[0]
+            elif c.kind == "sign" and np.isnan(lane_sign_s[c.lane]):
+                lane_sign_s[c.lane] = project(m.stop_signs[c.index].position, lane.centerline)[0]
         light_states = light_state_table(m, S)
 
         edges = [split_polyline(e, config.segment_length, P)[0] for e in m.road_edges

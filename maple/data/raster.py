@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from maple.data.config import RASTER_CHANNELS, SampleConfig
-from maple.data.mapindex import arclength, interp_polyline, project_point
+from maple.geometry.planar import arc_length, interp_polyline, lane_controls, project, to_frame
 from maple.scene.types import LightState, Scene
 
 CH = {name: i for i, name in enumerate(RASTER_CHANNELS)}
@@ -132,7 +132,7 @@ def _polyline_pixels(pts: np.ndarray, x0: float, y0: float, res: float, half_wid
     """(rows, cols) of the pixels a polyline passes (sampled every res / 3), optionally widened."""
     if len(pts) < 2:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    cum = arclength(pts)
+    cum = arc_length(pts)
     s = np.arange(0.0, cum[-1] + 1e-9, res / 3.0)
     p = interp_polyline(pts, s, cum)
     cols = np.floor((p[:, 0] - x0) / res).astype(np.int64)
@@ -149,8 +149,8 @@ def _light_zone(scene: Scene, lane_pos: int, stop_point: np.ndarray, length: flo
     """Polygon (P, 2) of the lane strip ``length`` metres before a light's stop point."""
     lane = scene.map.lanes[lane_pos]
     c = lane.centerline
-    cum = arclength(c)
-    s_stop = project_point(c, stop_point)[0]
+    cum = arc_length(c)
+    s_stop = project(stop_point, c, cum)[0]
     s = np.linspace(max(0.0, s_stop - length), s_stop, 12)
     mid = interp_polyline(c, s, cum)
     tan = interp_polyline(c, s + 0.25, cum) - interp_polyline(c, s - 0.25, cum)
@@ -222,11 +222,11 @@ class StaticRaster:
         for edge in m.road_edges:
             put_line(edge, bit["boundary"])
         put_line(route, bit["route"], half_width=1)
-        lane_pos = m.lane_index()
-        for li, tl in enumerate(m.traffic_lights[:255]):
-            for lid in tl.lane_ids:
-                zone = _light_zone(scene, lane_pos[lid], tl.stop_point, config.light_zone_length)
-                put_poly(zone, (li + 1) << _LIGHT_SHIFT, replace=True)
+        for c in lane_controls(m):
+            if c.kind == "light" and c.index < 255:
+                zone = _light_zone(scene, c.lane, m.traffic_lights[c.index].stop_point,
+                                   config.light_zone_length)
+                put_poly(zone, (c.index + 1) << _LIGHT_SHIFT, replace=True)
         bits[[0, -1], :] = 0  # off-layer samples clip to the border: keep it empty
         bits[:, [0, -1]] = 0
         return StaticRaster(bits=bits, x0=float(x0), y0=float(y0), res=res)
@@ -297,13 +297,6 @@ def draw_boxes(out: np.ndarray, frame: np.ndarray, centers: np.ndarray, yaw: np.
     inside &= ((cols >= 0) & (cols < n))[:, None, :]
     b, ki, kj = np.nonzero(inside)
     out[frame[b], rows[b, ki], cols[b, kj]] = 1  # works on channel views of a raster too
-
-
-def to_frame(xy: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """World points (..., 2) into frames ``pose`` (..., 3) = (x, y, yaw) (broadcasting)."""
-    d = xy - pose[..., :2]
-    c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
-    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
 
 
 def render(scene: Scene, static: StaticRaster, steps: np.ndarray, poses: np.ndarray,

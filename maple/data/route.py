@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from maple.errors import SceneFormatError
-from maple.scene.paths import wrap_angle
+from maple.geometry.planar import Segments, dedupe_points, polyline_length, wrap_angle
 from maple.scene.types import (
     AgentTracks,
     Command,
@@ -135,16 +135,6 @@ def thin_polyline(points: np.ndarray, spacing: float = ROUTE_SPACING) -> np.ndar
     return np.array(kept)
 
 
-def dedupe_points(points: np.ndarray, eps: float = 1e-6) -> np.ndarray:
-    """Drops consecutive repeated points of a (P, 2) polyline."""
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    if len(pts) <= 1:
-        return pts.copy()
-    keep = np.ones(len(pts), bool)
-    keep[1:] = np.hypot(*(np.diff(pts, axis=0).T)) > eps
-    return pts[keep]
-
-
 def polyline_heading(points: np.ndarray) -> tuple[float, float]:
     """Heading (rad) of the first and of the last segment of a polyline with >= 2 points."""
     d0 = points[1] - points[0]
@@ -152,55 +142,23 @@ def polyline_heading(points: np.ndarray) -> tuple[float, float]:
     return float(np.arctan2(d0[1], d0[0])), float(np.arctan2(d1[1], d1[0]))
 
 
-def polyline_length(points: np.ndarray) -> float:
-    return float(np.hypot(*np.diff(points, axis=0).T).sum()) if len(points) > 1 else 0.0
-
-
 # --------------------------------------------------------------------------------------------
 # Lane matching
 
 
-@dataclass
-class _Segments:
-    """All centerline segments of a lane list, flattened: ``a``, ``b`` (M, 2), ``lane`` (M,)."""
-
-    a: np.ndarray
-    b: np.ndarray
-    lane: np.ndarray
-    heading: np.ndarray
-    num_lanes: int
-
-    @staticmethod
-    def of(lanes: list[Lane]) -> _Segments:
-        a, b, owner = [], [], []
-        for i, lane in enumerate(lanes):
-            c = np.asarray(lane.centerline, dtype=np.float64)
-            if len(c) < 2:
-                continue
-            a.append(c[:-1])
-            b.append(c[1:])
-            owner.append(np.full(len(c) - 1, i))
-        if not a:
-            z = np.zeros((0, 2))
-            return _Segments(z, z, np.zeros(0, int), np.zeros(0), len(lanes))
-        A, B = np.concatenate(a), np.concatenate(b)
-        d = B - A
-        return _Segments(A, B, np.concatenate(owner), np.arctan2(d[:, 1], d[:, 0]), len(lanes))
-
-    def lane_costs(self, p: np.ndarray, yaw: float) -> np.ndarray:
-        """(L,) cost of each lane for a vehicle at ``p`` heading ``yaw``: distance to the
-        centerline plus a heading penalty; inf for lanes running against ``yaw``."""
-        costs = np.full(self.num_lanes, np.inf)
-        if len(self.a) == 0:
-            return costs
-        d = self.b - self.a
-        den = np.maximum((d * d).sum(axis=1), 1e-12)
-        t = np.clip(((p - self.a) * d).sum(axis=1) / den, 0.0, 1.0)
-        dist = np.hypot(*(self.a + t[:, None] * d - p).T)
-        cosd = np.cos(self.heading - yaw)
-        seg_cost = np.where(cosd > 0.0, dist + HEADING_WEIGHT * (1.0 - cosd), np.inf)
-        np.minimum.at(costs, self.lane, seg_cost)
+def _lane_costs(segs: Segments, heading: np.ndarray, num_lanes: int, p: np.ndarray, yaw: float
+                ) -> np.ndarray:
+    """(L,) cost of each lane (the owners of ``segs``, with segment ``heading``) for a vehicle at
+    ``p`` heading ``yaw``: distance to the centerline plus a heading penalty; inf for lanes
+    running against ``yaw``."""
+    costs = np.full(num_lanes, np.inf)
+    if len(segs.a) == 0:
         return costs
+    dist = segs.dist_to_each(p)
+    cosd = np.cos(heading - yaw)
+    seg_cost = np.where(cosd > 0.0, dist + HEADING_WEIGHT * (1.0 - cosd), np.inf)
+    np.minimum.at(costs, segs.owner, seg_cost)
+    return costs
 
 
 def lane_per_step(xy: np.ndarray, yaw: np.ndarray, valid: np.ndarray,
@@ -217,13 +175,15 @@ def lane_per_step(xy: np.ndarray, yaw: np.ndarray, valid: np.ndarray,
     out: list[int | None] = [None] * S
     if not usable:
         return out
-    segs = _Segments.of(usable)
+    segs = Segments.of([np.asarray(ln.centerline, dtype=np.float64) for ln in usable])
+    heading = segs.heading
     ids = [ln.id for ln in usable]
     current: int | None = None
     for s in range(S):
         if not valid[s]:
             continue
-        costs = segs.lane_costs(np.asarray(xy[s], dtype=np.float64), float(yaw[s]))
+        costs = _lane_costs(segs, heading, len(usable), np.asarray(xy[s], dtype=np.float64),
+                            float(yaw[s]))
         best = int(np.argmin(costs))
         if not np.isfinite(costs[best]) or costs[best] > MAX_LANE_DISTANCE:
             current = None
@@ -439,7 +399,7 @@ def lane_route(scene_map: SceneMap, route_lanes: list[int]) -> np.ndarray | None
     lanes = [by_id[i] for i in route_lanes if i in by_id]
     if not lanes:
         return None
-    from maple.data.mapindex import arclength, interp_polyline, project_point
+    from maple.geometry.planar import arc_length, interp_polyline, project
 
     pieces: list[np.ndarray] = [np.asarray(lanes[0].centerline, float)]
     for ln in lanes[1:]:
@@ -451,9 +411,9 @@ def lane_route(scene_map: SceneMap, route_lanes: list[int]) -> np.ndarray | None
             pieces.append(cl)
             continue
         # side by side: the stretch of prev that cl covers, switched at its middle
-        cum = arclength(prev)
-        s0 = project_point(prev, cl[0], cum)[0]
-        s1 = project_point(prev, cl[-1], cum)[0]
+        cum = arc_length(prev)
+        s0 = project(cl[0], prev, cum)[0]
+        s1 = project(cl[-1], prev, cum)[0]
         s_mid = 0.5 * (s0 + s1)
         if s1 - s0 < 1e-3:  # no overlap: join the new lane at its start
             pieces.append(cl)
@@ -461,8 +421,8 @@ def lane_route(scene_map: SceneMap, route_lanes: list[int]) -> np.ndarray | None
         cut = interp_polyline(prev, np.array([s_mid]), cum)[0]
         keep = prev[cum < s_mid]
         pieces[-1] = np.concatenate([keep, cut[None]], 0) if len(keep) else cut[None]
-        ccum = arclength(cl)
-        sj = project_point(cl, cut, ccum)[0]
+        ccum = arc_length(cl)
+        sj = project(cut, cl, ccum)[0]
         pieces.append(np.concatenate([interp_polyline(cl, np.array([sj]), ccum),
                                       cl[ccum > sj]], 0))
     pts = dedupe_points(np.concatenate(pieces, 0))

@@ -32,10 +32,11 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from maple.data.config import SampleConfig
-from maple.data.mapindex import MapIndex, arclength, interp_polyline, project_point, wrap_angle
+from maple.data.mapindex import MapIndex
 from maple.data.raster import StaticRaster, render
 from maple.data.tokens import IGNORE_INDEX, dyn_tokens, state_tokens
 from maple.errors import MapleInputError
+from maple.geometry.planar import arc_length, interp_polyline, project, to_frame, wrap_angle
 from maple.scene.types import Role, Scene, TrafficStatus
 
 
@@ -246,7 +247,7 @@ class SceneCache:
         route = input_route(scene, config)
         return SceneCache(MapIndex.build(scene.map, config, scene.num_steps),
                           StaticRaster.build(scene, config, route) if want_raster else None,
-                          arclength(route), route)
+                          arc_length(route), route)
 
     def for_scene(self, scene: Scene) -> SceneCache:
         """This entry for another scene with the same map geometry, traffic-light placement
@@ -343,8 +344,7 @@ def select_agents(scene: Scene, t: int, config: SampleConfig) -> np.ndarray:
 
 def _ego_frame(xy: np.ndarray, origin: np.ndarray, yaw: float) -> np.ndarray:
     """World points (..., 2) into the frame at ``origin`` heading ``yaw``: R(-yaw) (xy - o)."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    return (xy - origin) @ np.array([[c, -s], [s, c]])
+    return to_frame(xy, np.array([origin[0], origin[1], yaw], np.float64))
 
 
 def _states_to_ego(states: np.ndarray, origin: np.ndarray, yaw: float) -> np.ndarray:
@@ -502,7 +502,7 @@ def make_sample(scene: Scene, t: int, config: SampleConfig,
     nc = config.num_controlled
     ref_route = np.zeros((nc, config.route_points, 2), np.float32)
     if len(cache.route) >= 2:
-        start = project_point(cache.route, origin, cache.route_cum)[0]
+        start = project(origin, cache.route, cache.route_cum)[0]
         s_q = start + np.arange(config.route_points) * config.route_spacing
         ref_route[0] = _ego_frame(interp_polyline(cache.route, s_q, cache.route_cum), origin,
                                   yaw0)

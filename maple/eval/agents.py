@@ -7,10 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from maple.eval.polyline import dedup, interp_rows
 from maple.eval.simconfig import REPLAYED, AgentMode, SimConfig
+from maple.geometry.planar import arc_length, dedup, interp_rows, resample, wrap_angle
 from maple.scene import idm
-from maple.scene.paths import arc_length, resample
 from maple.scene.types import DT, Scene
 
 
@@ -85,10 +84,10 @@ class AgentPaths:
 
     def poses(self, idx: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(x, y, yaw)`` (N,) of agents ``idx`` (N,) at arc lengths ``s`` (N,) along their
-        paths (yaw wrapped to [-pi, pi))."""
+        paths (yaw wrapped to (-pi, pi])."""
         xy = interp_rows(s, self.cum[idx], self.pts[idx])
         yaw = interp_rows(s, self.yaw_cum[idx], self.yaw[idx])
-        return xy[:, 0], xy[:, 1], (yaw + np.pi) % (2 * np.pi) - np.pi
+        return xy[:, 0], xy[:, 1], wrap_angle(yaw)
 
 
 def _span_rate(x: np.ndarray, first: np.ndarray, last: np.ndarray) -> np.ndarray:

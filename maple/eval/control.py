@@ -7,9 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from maple.eval.polyline import from_ego_frame, point_at, project, to_ego_frame
 from maple.eval.simconfig import SimConfig
-from maple.scene.paths import arc_length
+from maple.geometry.planar import arc_length, from_frame, point_at, project, to_frame, wrap_angle
 from maple.scene.types import DT
 
 
@@ -26,7 +25,7 @@ def bicycle_step(state: np.ndarray, steer: float, accel: float, cfg: SimConfig,
     yaw1 = yaw + vm / (0.5 * cfg.wheelbase) * np.sin(beta) * dt
     ym = yaw + 0.5 * (yaw1 - yaw) + beta
     out = np.array([x + vm * np.cos(ym) * dt, y + vm * np.sin(ym) * dt,
-                    (yaw1 + np.pi) % (2 * np.pi) - np.pi, v1, (v1 - v) / dt])
+                    float(wrap_angle(yaw1)), v1, (v1 - v) / dt])
     return out
 
 
@@ -60,7 +59,7 @@ class WorldPlan:
     @staticmethod
     def from_ego(waypoints: np.ndarray, pose: np.ndarray, waypoint_dt: float, t0: float):
         wp = np.asarray(waypoints, float).reshape(-1, 2)
-        pts = np.concatenate([pose[None, :2], from_ego_frame(wp, pose)], 0)
+        pts = np.concatenate([pose[None, :2], from_frame(wp, pose)], 0)
         times = np.arange(len(pts)) * waypoint_dt
         return WorldPlan(pts, times, arc_length(pts), t0)
 
@@ -113,7 +112,7 @@ def track_plan(state: np.ndarray, plan: WorldPlan, t: float, ctrl: ControllerSta
         s_rear = project(rear, pts, cum)[0]
         ld = cfg.lookahead_min + cfg.lookahead_gain * v
         target = point_at(cum, pts, s_rear + ld)
-        loc = to_ego_frame(target[None], np.array([*rear, yaw]))[0]
+        loc = to_frame(target[None], np.array([*rear, yaw]))[0]
         dist = max(float(np.hypot(*loc)), 1e-3)
         alpha = np.arctan2(loc[1], loc[0])
         steer = float(np.arctan(2.0 * cfg.wheelbase * np.sin(alpha) / dist))

@@ -6,10 +6,18 @@ from __future__ import annotations
 import numpy as np
 
 from maple.eval.observation import Observation
-from maple.eval.polyline import dedup, point_at, points_dist, project, project_many, to_ego_frame
 from maple.eval.stops import stop_points
+from maple.geometry.planar import (
+    arc_length,
+    dedup,
+    point_at,
+    points_dist,
+    project,
+    project_many,
+    resample,
+    to_frame,
+)
 from maple.scene import idm
-from maple.scene.paths import arc_length, resample
 from maple.scene.types import DT, AgentType, LightState, Scene
 
 
@@ -158,4 +166,4 @@ class ExpertPolicy:
             s += v * dt
             if (k + 1) % n_sub == 0:
                 out.append(s - self.length / 2)
-        return to_ego_frame(point_at(self.cum, self.route, np.array(out)), e[:3])
+        return to_frame(point_at(self.cum, self.route, np.array(out)), e[:3])

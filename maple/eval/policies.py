@@ -44,7 +44,8 @@ from maple.data.config import SampleConfig
 from maple.data.dataset import collate
 from maple.data.samples import Sample, SceneCache, make_sample
 from maple.data.tokens import IGNORE_INDEX
-from maple.eval.sim import Observation, from_ego_frame
+from maple.eval.sim import Observation
+from maple.geometry.planar import from_frame
 from maple.rollout import EgoMode, rollout
 from maple.scene.types import DT, AgentTracks, Scene
 
@@ -200,7 +201,7 @@ class MaplePolicy:
         own = self.plan_scene(obs.to_scene(), route=obs.scene)
         pose = obs.ego_pose
         self.last_plan = own
-        self.last_plan_world = np.concatenate([pose[None, :2], from_ego_frame(own, pose)], 0)
+        self.last_plan_world = np.concatenate([pose[None, :2], from_frame(own, pose)], 0)
         return resample_plan(own, self.model_waypoint_dt, obs.waypoint_dt, obs.num_waypoints)
 
     # ---- open loop -------------------------------------------------------------------------

@@ -24,6 +24,7 @@ from maple.errors import MapleInputError
 from maple.eval import metrics as M
 from maple.eval.sim import ConstantVelocityPolicy, ExpertPolicy, SimResult, run_route
 from maple.eval.suites import Route
+from maple.geometry.planar import to_frame
 from maple.scene.types import DT, Scene
 
 POLICIES = ("maple", "expert", "cv")
@@ -141,10 +142,8 @@ def _open_loop_l2(policy: Any, scene: Scene) -> float:
     preds, gts = [], []
     for t in pick:
         plan = np.asarray(plan_fn(scene, t))[: M.OPEN_LOOP_WAYPOINTS]
-        x, y, yaw = ag.states[e, t, :3]
-        c, s = np.cos(yaw), np.sin(yaw)
-        fut = ag.states[e, [t + 5 * (k + 1) for k in range(M.OPEN_LOOP_WAYPOINTS)], :2] - (x, y)
-        gts.append(np.stack([fut[:, 0] * c + fut[:, 1] * s, -fut[:, 0] * s + fut[:, 1] * c], 1))
+        fut = ag.states[e, [t + 5 * (k + 1) for k in range(M.OPEN_LOOP_WAYPOINTS)], :2]
+        gts.append(to_frame(fut, ag.states[e, t, :3]))
         preds.append(plan)
     return M.open_loop_l2(np.stack(preds), np.stack(gts))
 

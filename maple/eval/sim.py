@@ -36,7 +36,7 @@ names below); :mod:`~maple.eval.simconfig` the constants, :mod:`~maple.eval.obse
 what a policy sees and the :class:`Policy` protocol, :mod:`~maple.eval.control` the ego's
 dynamics and controller, :mod:`~maple.eval.agents` the other agents,
 :mod:`~maple.eval.expert_policy` the privileged expert, :mod:`~maple.eval.stops` the stop
-lines and :mod:`~maple.eval.polyline` the numpy polyline helpers.
+lines and :mod:`~maple.geometry.planar` the numpy polyline helpers.
 """
 
 from __future__ import annotations
@@ -51,18 +51,17 @@ from maple.eval.agents import AgentPaths, step_agents
 from maple.eval.control import ControllerState, WorldPlan, bicycle_step, track_plan
 from maple.eval.expert_policy import ExpertPolicy
 from maple.eval.observation import ConstantVelocityPolicy, Observation, Policy
-from maple.eval.polyline import (
-    Segments,
-    dedup,
-    from_ego_frame,
-    point_at,
-    project,
-    to_ego_frame,
-)
 from maple.eval.simconfig import VEHICLES, AgentMode, SimConfig
 from maple.eval.stops import StopPoint, stop_points
-from maple.scene.checks import box_corners, boxes_overlap
-from maple.scene.paths import arc_length
+from maple.geometry.planar import (
+    Segments,
+    arc_length,
+    box_corners,
+    dedup,
+    point_at,
+    project,
+)
+from maple.scene.checks import boxes_overlap
 from maple.scene.types import DT, AgentType, LightState, Scene
 
 EventKind = Literal["collision_pedestrian", "collision_vehicle", "collision_static", "red_light",
@@ -379,5 +378,4 @@ def run_route(scene: Scene, policy: Policy, *, agents: AgentMode = "reactive",
 __all__ = ["DT", "VEHICLES", "AgentMode", "AgentPaths", "ConstantVelocityPolicy",
            "ControllerState", "EventKind", "ExpertPolicy", "Observation", "Policy", "SimConfig",
            "SimEvent", "SimResult", "StopPoint", "Termination", "WorldPlan", "bicycle_step",
-           "from_ego_frame", "run_route", "step_agents", "stop_points", "to_ego_frame",
-           "track_plan"]
+           "run_route", "step_agents", "stop_points", "track_plan"]

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from maple.geometry.planar import lane_controls
 from maple.scene.types import Scene
 
 
@@ -32,13 +33,11 @@ class StopPoint:
 def stop_points(scene: Scene) -> list[StopPoint]:
     """Every light-controlled and stop-sign lane end of the map."""
     out = []
-    m = scene.map
-    for kind, items in (("light", m.traffic_lights), ("sign", m.stop_signs)):
-        for i, item in enumerate(items):
-            for lid in item.lane_ids:
-                c = m.lane(lid).centerline
-                t = c[-1] - c[-2]
-                t = t / max(float(np.linalg.norm(t)), 1e-9)
-                kw = {kind: i}
-                out.append(StopPoint(lid, c[-1].copy(), t, **kw))
+    for ctl in lane_controls(scene.map):
+        lane = scene.map.lanes[ctl.lane]
+        c = lane.centerline
+        t = c[-1] - c[-2]
+        t = t / max(float(np.linalg.norm(t)), 1e-9)
+        kw = {ctl.kind: ctl.index}
+        out.append(StopPoint(lane.id, c[-1].copy(), t, **kw))
     return out

@@ -14,19 +14,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from maple.geometry.planar import box_corners, lane_controls
 from maple.scene.types import AgentType, LightState, Scene
 
 SCRIPTED_PREFIX = "actor_"
-
-
-def box_corners(x, y, yaw, length, width) -> np.ndarray:
-    """Corners ``(..., 4, 2)`` of oriented boxes (broadcasting inputs)."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    hl, hw = np.asarray(length) / 2, np.asarray(width) / 2
-    u = np.stack([c * hl, s * hl], -1)
-    v = np.stack([-s * hw, c * hw], -1)
-    ctr = np.stack([x, y], -1)
-    return np.stack([ctr - u - v, ctr + u - v, ctr + u + v, ctr - u + v], -2)
 
 
 def boxes_overlap(a: np.ndarray, b: np.ndarray, tol: float = 0.01) -> np.ndarray:
@@ -72,10 +63,11 @@ def collision_pairs(scene: Scene) -> list[tuple[int, int, int]]:
     return out
 
 
-def _line_crossings(scene: Scene, lane_id: int) -> tuple[np.ndarray, np.ndarray]:
-    """Agents x steps where a vehicle's front crosses the end of lane ``lane_id`` (its stop
-    line) moving along the lane: a bool ``(A, S)`` and the front's signed distance ``(A, S)``."""
-    ln = scene.map.lane(lane_id)
+def _line_crossings(scene: Scene, lane_row: int) -> tuple[np.ndarray, np.ndarray]:
+    """Agents x steps where a vehicle's front crosses the end of lane ``map.lanes[lane_row]``
+    (its stop line) moving along the lane: a bool ``(A, S)`` and the front's signed distance
+    ``(A, S)``."""
+    ln = scene.map.lanes[lane_row]
     p_end = ln.centerline[-1]
     t = ln.centerline[-1] - ln.centerline[-2]
     t = t / max(np.linalg.norm(t), 1e-9)
@@ -98,14 +90,15 @@ def red_light_runs(scene: Scene, include_scripted: bool = False) -> list[tuple[i
     """``(agent, step)`` of every stop-line crossing on red."""
     out = []
     skip = np.array([i.startswith(SCRIPTED_PREFIX) for i in scene.agents.ids])
-    for tl in scene.map.traffic_lights:
-        red = tl.states == int(LightState.RED)
-        for lid in tl.lane_ids:
-            cross, _ = _line_crossings(scene, lid)
-            hit = cross & red[None, :]
-            if not include_scripted:
-                hit &= ~skip[:, None]
-            out += [(int(a), int(s)) for a, s in zip(*np.nonzero(hit), strict=True)]
+    for c in lane_controls(scene.map):
+        if c.kind != "light":
+            continue
+        red = scene.map.traffic_lights[c.index].states == int(LightState.RED)
+        cross, _ = _line_crossings(scene, c.lane)
+        hit = cross & red[None, :]
+        if not include_scripted:
+            hit &= ~skip[:, None]
+        out += [(int(a), int(s)) for a, s in zip(*np.nonzero(hit), strict=True)]
     return out
 
 
@@ -114,13 +107,14 @@ def stop_sign_violations(scene: Scene) -> list[tuple[int, int]]:
     out = []
     skip = np.array([i.startswith(SCRIPTED_PREFIX) for i in scene.agents.ids])
     v = scene.agents.states[..., 3]
-    for ss in scene.map.stop_signs:
-        for lid in ss.lane_ids:
-            cross, lon = _line_crossings(scene, lid)
-            for a, s in zip(*np.nonzero(cross & ~skip[:, None]), strict=True):
-                near = (lon[a, :s] > -8.0) & (lon[a, :s] <= 0.5)
-                if not near.any() or v[a, :s][near].min() > 0.5:
-                    out.append((int(a), int(s)))
+    for c in lane_controls(scene.map):
+        if c.kind != "sign":
+            continue
+        cross, lon = _line_crossings(scene, c.lane)
+        for a, s in zip(*np.nonzero(cross & ~skip[:, None]), strict=True):
+            near = (lon[a, :s] > -8.0) & (lon[a, :s] <= 0.5)
+            if not near.any() or v[a, :s][near].min() > 0.5:
+                out.append((int(a), int(s)))
     return out
 
 

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from maple.geometry.planar import wrap_angle_half_open
 from maple.scene import idm
 from maple.scene.decisions import lane_change_decisions, overtake_decisions, time_to_cover
 from maple.scene.expert_state import (
@@ -114,7 +115,7 @@ def poses_of(world: ExpertWorld, route, s, d, d_rate, odo, v, a, weave, phase) -
     rate = d_rate + weave * WEAVE_K * v * np.cos(ph)
     xy = c + d[:, None] * np.stack([-t[:, 1], t[:, 0]], axis=1)
     yaw = np.arctan2(t[:, 1], t[:, 0]) + np.arctan2(rate, np.maximum(v, 2.0))
-    yaw = (yaw + np.pi) % (2 * np.pi) - np.pi
+    yaw = wrap_angle_half_open(yaw)
     return np.stack([xy[:, 0], xy[:, 1], yaw, v, a], axis=1)
 
 

@@ -44,6 +44,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from maple.errors import MapleInputError
+from maple.geometry.planar import wrap_angle_half_open
 from maple.scene import roads
 from maple.scene.batch import simulate_batch
 from maple.scene.checks import count_violations
@@ -351,7 +352,7 @@ def _assemble(spec: ScenarioSpec, seed: int, ctx: ScenarioContext, states: np.nd
     )
     st = states[order].copy()
     st[..., :2] = st[..., :2] @ rot.T + shift
-    st[..., 2] = (st[..., 2] + theta + np.pi) % (2 * np.pi) - np.pi
+    st[..., 2] = wrap_angle_half_open(st[..., 2] + theta)
     vd = valid[order]
     st[~vd] = 0.0
     st[..., :2] = _q(st[..., :2], 3)

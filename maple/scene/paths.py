@@ -1,47 +1,16 @@
-"""Small numpy geometry helpers: polylines for road layouts and expert lane paths, and the
-numpy angle wrap.
+"""Road-layout construction for the scene generator (numpy): tangents, offsets, straight lines,
+Bezier curves, strips and polyline crossings.
 
-Polylines are ``(P, 2)`` float64 arrays of ``[x, y]`` in metres. These helpers are numpy-only
-(the generator, the importers and the workbench's edits run on numpy, without importing torch;
-:mod:`maple.geometry` holds the batched torch kernels).
-
-:func:`wrap_angle` (to (-pi, pi]) uses the formula of :func:`maple.geometry.transforms.wrap_angle`
-so that numpy and torch agree bit for bit; the importers, the samples and the edits use it. The
-generator keeps its inline ``(a + pi) % 2 pi - pi`` ([-pi, pi)): its output is pinned byte for
-byte by ``tests/scene/test_reference.py``, and the two conventions differ at exactly pi (a road
-heading due west).
+Polylines are ``(P, 2)`` float64 arrays of ``[x, y]`` in metres. The general numpy helpers
+(angle wrap, arc length, resampling, projection, frames, box corners) live in
+:mod:`maple.geometry.planar`; this module builds on them.
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-TWO_PI = 2.0 * math.pi
-
-
-def wrap_angle(a: np.ndarray | float) -> np.ndarray:
-    """Angles wrapped to (-pi, pi] (float64 array; any shape)."""
-    out = math.pi - np.remainder(math.pi - np.asarray(a, np.float64), TWO_PI)
-    return np.where(out <= -math.pi, out + TWO_PI, out)
-
-
-def arc_length(pts: np.ndarray) -> np.ndarray:
-    """Cumulative arc length ``(P,)`` of a polyline ``(P, 2)``, starting at 0."""
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    return np.concatenate([[0.0], np.cumsum(seg)])
-
-
-def resample(pts: np.ndarray, step: float) -> np.ndarray:
-    """The polyline ``(P, 2)`` resampled at (about) uniform spacing ``step``: ``(Q, 2)``, Q >= 2.
-
-    The first and last points are kept; spacing is ``length / ceil(length / step)``.
-    """
-    s = arc_length(pts)
-    n = max(int(np.ceil(s[-1] / step - 1e-9)), 1)
-    q = np.linspace(0.0, s[-1], n + 1)
-    return np.stack([np.interp(q, s, pts[:, 0]), np.interp(q, s, pts[:, 1])], axis=1)
+from maple.geometry.planar import arc_length, resample
 
 
 def tangents(pts: np.ndarray) -> np.ndarray:
@@ -77,14 +46,6 @@ def bezier(p0, t0, p3, t3, step: float = 1.0, k: float = 0.4) -> np.ndarray:
     u = np.linspace(0.0, 1.0, 200)[:, None]
     b = ((1 - u) ** 3) * p0 + 3 * ((1 - u) ** 2) * u * p1 + 3 * (1 - u) * u * u * p2 + u ** 3 * p3
     return resample(b, step)
-
-
-def rect(center, heading: float, length: float, width: float) -> np.ndarray:
-    """Corners ``(4, 2)`` of a rectangle (counter-clockwise, no repeated closing point)."""
-    c, s = np.cos(heading), np.sin(heading)
-    u, v = np.array([c, s]) * length / 2, np.array([-s, c]) * width / 2
-    center = np.asarray(center, float)
-    return np.stack([center - u - v, center + u - v, center + u + v, center - u + v])
 
 
 def strip(pts: np.ndarray, width: float) -> np.ndarray:

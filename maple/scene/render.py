@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
+from maple.geometry.planar import box_corners, lane_controls
 from maple.scene.types import AgentType, LightState, Scene
 
 ROLE_EGO, ROLE_REACTIVE, ROLE_BACKGROUND, ROLE_DROPPED = 0, 1, 2, 3
@@ -54,12 +55,6 @@ class _View:
         u = p[:, 0] + self.size / 2
         v = self.size / 2 - p[:, 1]
         return list(zip(u.tolist(), v.tolist(), strict=True))
-
-
-def _box(x: float, y: float, yaw: float, length: float, width: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    local = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * [length / 2, width / 2]
-    return local @ np.array([[c, s], [-s, c]]) + [x, y]
 
 
 def render_scene(
@@ -129,13 +124,12 @@ def render_scene(
     if len(scene.route) >= 2:
         d.line(v.px(scene.route), fill=COLORS["route"] + (110,),
                width=max(2, round(v.scale * 1.2)))
-    lane_by_id = {lane.id: lane for lane in m.lanes}
+    for c in lane_controls(m):  # colour the last metres of each light-controlled lane
+        if c.kind == "light":
+            col = LIGHT_COLORS[int(m.traffic_lights[c.index].states[step])]
+            d.line(v.px(m.lanes[c.lane].centerline[-2:]), fill=col + (200,), width=lw + 2)
     for tl in m.traffic_lights:
         col = LIGHT_COLORS[int(tl.states[step])]
-        for lid in tl.lane_ids:  # colour the last metres of each controlled lane
-            lane = lane_by_id.get(lid)
-            if lane is not None:
-                d.line(v.px(lane.centerline[-2:]), fill=col + (200,), width=lw + 2)
         (u, w), r = v.px(tl.position)[0], max(3, v.scale * 0.8)
         d.ellipse([u - r, w - r, u + r, w + r], fill=col, outline=(0, 0, 0))
     for ss in m.stop_signs:
@@ -153,7 +147,7 @@ def render_scene(
         if not ag.valid[a, step]:
             continue
         x, y, yaw = ag.states[a, step, :3]
-        corners = _box(x, y, yaw, ag.length[a], ag.width[a])
+        corners = box_corners(x, y, yaw, ag.length[a], ag.width[a])
         if int(ag.types[a]) == AgentType.PEDESTRIAN:
             (u, w), r = v.px([x, y])[0], max(2, v.scale * 0.5)
             d.ellipse([u - r, w - r, u + r, w + r], fill=col)

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from maple.geometry.planar import arc_length, lane_controls, resample, wrap_angle_half_open
 from maple.scene import paths
 from maple.scene.types import Command, LightState, SceneMap
 
@@ -127,7 +128,7 @@ class ExpertWorld:
 def _turn_of(centerline: np.ndarray) -> int:
     t = paths.tangents(centerline)
     a0, a1 = np.arctan2(t[0, 1], t[0, 0]), np.arctan2(t[-1, 1], t[-1, 0])
-    dpsi = (a1 - a0 + np.pi) % (2 * np.pi) - np.pi
+    dpsi = wrap_angle_half_open(a1 - a0)
     if dpsi > np.deg2rad(30):
         return int(Command.LEFT)
     if dpsi < -np.deg2rad(30):
@@ -174,14 +175,14 @@ def build_world(m: SceneMap, walk_paths: list[np.ndarray] | None = None,
                 if k > 0 and np.linalg.norm(cl[0] - pts_l[-1][-1]) < 1e-6:
                     cl = cl[1:]
                 pts_l.append(cl)
-                seg_len = paths.arc_length(m.lanes[idx[lid]].centerline)[-1]
+                seg_len = arc_length(m.lanes[idx[lid]].centerline)[-1]
                 runs.append((idx[lid], s0, s0 + seg_len))
                 s0 += seg_len
             poly = np.concatenate(pts_l, axis=0)
         else:
             poly = walk_paths[r - len(vehicle_routes)]
             runs = []
-        polys.append(paths.resample(poly, ds))
+        polys.append(resample(poly, ds))
         lane_runs.append(runs)
     L = max(len(p) for p in polys) if polys else 2
     pts = np.zeros((R, L, 2))
@@ -202,7 +203,7 @@ def build_world(m: SceneMap, walk_paths: list[np.ndarray] | None = None,
         t = seg / seg_len
         tan[r, : n - 1] = t
         tan[r, n - 1:] = t[-1]
-        s = paths.arc_length(p)
+        s = arc_length(p)
         length[r] = s[-1]
         step = s[-1] / (n - 1)
         lim = np.full(n, 1.5 if not routes[r] else 13.9)
@@ -228,15 +229,10 @@ def build_world(m: SceneMap, walk_paths: list[np.ndarray] | None = None,
         vcurve[r, :n], vcurve[r, n:] = vc, vc[-1]
 
     # stop lines from traffic lights and stop signs (at the end of each controlled lane)
-    controls: dict[int, list[tuple[int, bool]]] = {}
-    for ti, tl in enumerate(m.traffic_lights):
-        for lid in tl.lane_ids:
-            if lid in idx:
-                controls.setdefault(idx[lid], []).append((ti, False))
-    for ss in m.stop_signs:
-        for lid in ss.lane_ids:
-            if lid in idx:
-                controls.setdefault(idx[lid], []).append((-1, True))
+    controls: dict[int, list[tuple[int, bool]]] = {}  # lane row -> (light index or -1, sign)
+    for c in lane_controls(m):
+        controls.setdefault(c.lane, []).append((c.index, False) if c.kind == "light"
+                                               else (-1, True))
     M = 2
     stop_s = np.full((R, M), np.inf)
     stop_light = np.full((R, M), -1, np.int64)
@@ -250,9 +246,9 @@ def build_world(m: SceneMap, walk_paths: list[np.ndarray] | None = None,
                     k += 1
 
     # lane-level conflicts
-    cl = [paths.resample(ln.centerline, 1.0) for ln in m.lanes]
-    lane_len = np.array([paths.arc_length(c)[-1] for c in cl])
-    sign_lanes = {idx[lid] for ss in m.stop_signs for lid in ss.lane_ids if lid in idx}
+    cl = [resample(ln.centerline, 1.0) for ln in m.lanes]
+    lane_len = np.array([arc_length(c)[-1] for c in cl])
+    sign_lanes = {c.lane for c in lane_controls(m) if c.kind == "sign"}
     turn = np.zeros(NL, np.int8)
     is_junc = np.array([ln.is_intersection for ln in m.lanes], bool)
     rank = np.zeros((NL, 2), np.int64)  # (control level, turn rank)
@@ -286,7 +282,7 @@ def build_world(m: SceneMap, walk_paths: list[np.ndarray] | None = None,
     lo_l = np.array([c.min(0) for c in cl]).reshape(-1, 2)
     hi_l = np.array([c.max(0) for c in cl]).reshape(-1, 2)
     for w, wp in enumerate(walk_paths):
-        wr = paths.resample(wp, 1.0)
+        wr = resample(wp, 1.0)
         lo_w, hi_w = wr.min(0), wr.max(0)
         for a in range(NL):
             if (lo_w > hi_l[a] + 1e-6).any() or (hi_w < lo_l[a] - 1e-6).any():
@@ -346,7 +342,7 @@ def build_world(m: SceneMap, walk_paths: list[np.ndarray] | None = None,
     nb_offset = np.full((NL, 2), np.nan)
     nb_lane = np.full((NL, 2), -1, np.int64)
     mid = np.array([c[len(c) // 2] for c in cl])
-    mid_t = np.array([_tangent_at(c, paths.arc_length(c)[-1] / 2) for c in cl])
+    mid_t = np.array([_tangent_at(c, arc_length(c)[-1] / 2) for c in cl])
     for i, ln in enumerate(m.lanes):
         for side, nb in ((0, ln.left_neighbor), (1, ln.right_neighbor)):
             if nb is not None and nb in idx:
@@ -459,7 +455,7 @@ def _lateral_shift(cl: np.ndarray) -> float:
 
 
 def _tangent_at(pts: np.ndarray, s: float) -> np.ndarray:
-    sl = paths.arc_length(pts)
+    sl = arc_length(pts)
     k = int(np.clip(np.searchsorted(sl, s) - 1, 0, len(pts) - 2))
     d = pts[k + 1] - pts[k]
     return d / max(np.linalg.norm(d), 1e-12)

@@ -7,7 +7,8 @@ import math
 import numpy as np
 
 from maple.data.config import SampleConfig
-from maple.data.mapindex import DENSE_SPACING, MapIndex, arclength, interp_polyline, split_polyline
+from maple.data.mapindex import DENSE_SPACING, MapIndex
+from maple.geometry.planar import arc_length, interp_polyline, split_polyline
 from maple.scene.generator import generate_scene
 
 
@@ -19,7 +20,7 @@ def test_pieces_boundaries_and_dense_points_match_the_per_piece_definition():
     n_bounds = 0
     for li, lane in enumerate(scene.map.lanes):
         c = lane.centerline
-        total = float(arclength(c)[-1])
+        total = float(arc_length(c)[-1])
         segs, starts = split_polyline(c, cfg.segment_length, P)
         first = ix.lane_seg_start[li]
         assert ix.lane_num_segs[li] == len(segs)
@@ -31,9 +32,9 @@ def test_pieces_boundaries_and_dense_points_match_the_per_piece_definition():
             if ok:
                 lb, rb = lane.left_boundary, lane.right_boundary
                 np.testing.assert_array_equal(
-                    ix.seg_left[g], interp_polyline(lb, frac * arclength(lb)[-1]))
+                    ix.seg_left[g], interp_polyline(lb, frac * arc_length(lb)[-1]))
                 np.testing.assert_array_equal(
-                    ix.seg_right[g], interp_polyline(rb, frac * arclength(rb)[-1]))
+                    ix.seg_right[g], interp_polyline(rb, frac * arc_length(rb)[-1]))
                 n_bounds += 1
             else:
                 np.testing.assert_array_equal(ix.seg_left[g], segs[k])

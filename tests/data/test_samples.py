@@ -296,9 +296,9 @@ def test_scene_cache_rejects_a_map_with_other_lights():
 
 
 def _lane_distance(scene: Scene, pts: np.ndarray) -> np.ndarray:
-    from maple.data.mapindex import project_point
+    from maple.geometry.planar import project
 
-    return np.array([min(project_point(ln.centerline, p)[1] for ln in scene.map.lanes)
+    return np.array([min(project(p, ln.centerline)[2] for ln in scene.map.lanes)
                      for p in pts])
 
 

@@ -6,8 +6,8 @@ import numpy as np
 
 from maple.eval.agents import AgentPaths, step_agents
 from maple.eval.simconfig import SimConfig
+from maple.geometry.planar import arc_length, wrap_angle
 from maple.scene.generator import generate_scene
-from maple.scene.paths import arc_length
 
 
 def test_poses_equal_one_agent_at_a_time_interpolation():
@@ -26,7 +26,7 @@ def test_poses_equal_one_agent_at_a_time_interpolation():
             raw_yaw = float(np.interp(s[n], yc, np.unwrap(ag.states[i, valid, 2])))
             assert x[n] == np.interp(s[n], paths.cum[i], paths.pts[i, :, 0])
             assert y[n] == np.interp(s[n], paths.cum[i], paths.pts[i, :, 1])
-            assert yaw[n] == (raw_yaw + np.pi) % (2 * np.pi) - np.pi
+            assert yaw[n] == wrap_angle(raw_yaw)
 
 
 def full_search_accel(paths, scene, r, cur, cur_valid, s, v, cfg):

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from maple.errors import MapleInputError
-from maple.scene.checks import box_corners, boxes_overlap, collision_pairs, count_violations
+from maple.geometry.planar import box_corners
+from maple.scene.checks import boxes_overlap, collision_pairs, count_violations
 from maple.scene.generator import (
     MIN_DURATION_S,
     SCENARIO_TYPES,
