@@ -122,6 +122,45 @@ def _idm_interaction(v, v_lead, gap, cfg: SimConfig):
     return a * (1.0 - (s_star / np.maximum(gap, 0.05)) ** 2)
 
 
+DENSE_PAIRS = 40_000
+"""Above this many (reactive agent, agent) pairs a step finds the pairs near each path window
+with a k-d tree instead of testing them all."""
+
+
+def _window_pairs(lo: np.ndarray, hi: np.ndarray, pos: np.ndarray, valid: np.ndarray,
+                  r: np.ndarray, width: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(ri, ai)`` (N,): every pair of reactive agent row ``ri`` (into ``r``) and valid other
+    agent ``ai`` whose position ``pos[ai]`` lies in the box ``lo[ri]..hi[ri]`` (R, 2) widened
+    by the pair's reach ``(width[r[ri]] + width[ai]) / 2 + 0.3``; sorted by (ri, ai)."""
+    R, A = len(r), len(pos)
+    if R * A <= DENSE_PAIRS:
+        reach = (width[r, None] + width[None]) / 2 + 0.3  # (R, A)
+        near = ((pos[None] >= lo[:, None] - reach[..., None])
+                & (pos[None] <= hi[:, None] + reach[..., None])).all(-1)
+        near &= valid[None]
+        near[np.arange(R), r] = False
+        return np.nonzero(near)
+    from scipy.spatial import cKDTree
+
+    cand = np.flatnonzero(valid)
+    if len(cand) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    tree = cKDTree(pos[cand])
+    # a ball around each box holding the box widened by the widest reach: a superset
+    wide = (width[r] + width[cand].max()) / 2 + 0.3  # (R,)
+    centre = (lo + hi) / 2
+    radius = np.hypot(*((hi - lo) / 2 + wide[:, None]).T) + 1e-6
+    hits = tree.query_ball_point(centre, radius, return_sorted=True)
+    counts = np.fromiter((len(h) for h in hits), np.int64, R)
+    ri = np.repeat(np.arange(R), counts)
+    ai = cand[np.concatenate([np.asarray(h, np.int64) for h in hits])] if counts.sum() \
+        else np.zeros(0, np.int64)
+    reach = (width[r[ri]] + width[ai]) / 2 + 0.3
+    keep = ((pos[ai] >= lo[ri] - reach[:, None]) & (pos[ai] <= hi[ri] + reach[:, None])).all(-1)
+    keep &= ai != r[ri]
+    return ri[keep], ai[keep]
+
+
 def _leader_accel(paths: AgentPaths, ag, r: np.ndarray, kk: np.ndarray, cur: np.ndarray,
                   cur_valid: np.ndarray, s: np.ndarray, v: np.ndarray, cfg: SimConfig
                   ) -> np.ndarray:
@@ -131,18 +170,17 @@ def _leader_accel(paths: AgentPaths, ag, r: np.ndarray, kk: np.ndarray, cur: np.
     point is below half the two widths + 0.3 m and that point is ahead of the agent.
 
     Distances are computed only for the (agent, other) pairs whose other lies in the window's
-    bounding box widened by that threshold (+1 m): no pair outside can be on the path."""
+    bounding box widened by that threshold (+1 m): no pair outside can be on the path. Those
+    pairs come from :func:`_window_pairs` (a dense test for small scenes, a k-d tree over the
+    agents beyond :data:`DENSE_PAIRS`: the same pairs, near-linear in the number of agents)."""
     win = paths.pts[r[:, None], kk]  # (R, K, 2)
     pos = cur[:, :2]
-    reach = (ag.width[r, None] + ag.width[None]) / 2 + 0.3  # (R, A)
-    lo, hi = win.min(1)[:, None] - 1.0, win.max(1)[:, None] + 1.0  # (R, 1, 2)
-    near = ((pos[None] >= lo - reach[..., None]) & (pos[None] <= hi + reach[..., None])).all(-1)
-    near &= cur_valid[None]
-    near[np.arange(len(r)), r] = False
-    ri, ai = np.nonzero(near)
+    lo, hi = win.min(1) - 1.0, win.max(1) + 1.0  # (R, 2)
+    ri, ai = _window_pairs(lo, hi, pos, cur_valid, r, ag.width)
     a_int = np.full(len(r), np.inf)
     if len(ri) == 0:
         return a_int
+    reach_p = (ag.width[r[ri]] + ag.width[ai]) / 2 + 0.3  # (N,)
     d = np.linalg.norm(win[ri] - pos[ai, None], axis=-1)  # (N, K)
     kmin = d.argmin(-1)
     n = np.arange(len(ri))
@@ -150,7 +188,7 @@ def _leader_accel(paths: AgentPaths, ag, r: np.ndarray, kk: np.ndarray, cur: np.
     agent = r[ri]
     k = kk[ri, kmin]
     arc, head = paths.cum[agent, k], paths.heading[agent, k]
-    on = (dmin < reach[ri, ai]) & (arc > s[agent] + 0.1)
+    on = (dmin < reach_p) & (arc > s[agent] + 0.1)
     if not on.any():
         return a_int
     gap = arc - s[agent] - (ag.length[agent] + ag.length[ai]) / 2

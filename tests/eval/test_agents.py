@@ -96,3 +96,36 @@ def test_an_agent_appearing_late_starts_at_its_logged_speed():
     assert np.isclose(paths.v_log[i, 30], (step[17] + step[18]) / 2)
     # the acceleration at the first step is no spike from the zero speed before it
     assert abs(paths.a_log[i, 12]) < 10.0
+
+
+def test_window_pairs_from_the_tree_are_the_dense_pairs(monkeypatch):
+    """The k-d tree path of the leader search finds exactly the dense test's pairs."""
+    import maple.eval.agents as agents_mod
+
+    rng = np.random.default_rng(7)
+    A = 300
+    pos = rng.uniform(-200, 200, (A, 2))
+    valid = rng.random(A) > 0.1
+    width = rng.uniform(0.5, 3.0, A)
+    r = np.sort(rng.choice(A, 120, replace=False))
+    lo = pos[r] + rng.normal(0, 5, (len(r), 2))
+    hi = lo + rng.uniform(0, 60, (len(r), 2))
+    monkeypatch.setattr(agents_mod, "DENSE_PAIRS", 10**12)
+    dense = agents_mod._window_pairs(lo, hi, pos, valid, r, width)
+    monkeypatch.setattr(agents_mod, "DENSE_PAIRS", 0)
+    tree = agents_mod._window_pairs(lo, hi, pos, valid, r, width)
+    assert len(dense[0]) > 50  # the case has pairs to find
+    assert np.array_equal(dense[0], tree[0]) and np.array_equal(dense[1], tree[1])
+
+
+def test_closed_loop_is_the_same_with_the_tree_leader_search(monkeypatch):
+    import maple.eval.agents as agents_mod
+    from maple.eval.sim import ConstantVelocityPolicy, run_route
+
+    scene = generate_scene("HighwayCutIn", 3)
+    monkeypatch.setattr(agents_mod, "DENSE_PAIRS", 10**12)
+    a = run_route(scene, ConstantVelocityPolicy(), agents="reactive", max_steps=60)
+    monkeypatch.setattr(agents_mod, "DENSE_PAIRS", 0)
+    b = run_route(scene, ConstantVelocityPolicy(), agents="reactive", max_steps=60)
+    assert np.array_equal(a.agent_states, b.agent_states)
+    assert [e.kind for e in a.events] == [e.kind for e in b.events]
