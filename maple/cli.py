@@ -11,6 +11,7 @@ from typing import Annotated
 import typer
 
 from maple.errors import MapleError, MapleInputError
+from maple.outpaths import check_output_dir, check_output_file, make_dir, writing_error
 
 app = typer.Typer(
     name="maple",
@@ -34,6 +35,33 @@ def _register() -> None:
 
 def _err(msg: str) -> None:
     typer.echo(f"error: {msg}", err=True)
+
+
+MaxAgents = Annotated[int | None, typer.Option(
+    "--max-agents", min=1, help="Refuse scenes with more agents than this (default 5000, or "
+                                "$MAPLE_MAX_AGENTS).")]
+MaxDecompressedMb = Annotated[float | None, typer.Option(
+    "--max-decompressed-mb", min=0.001, help="Refuse files whose JSON text (after gzip) is "
+    "larger than this many MiB (default 64, or $MAPLE_MAX_DECOMPRESSED_MB).")]
+
+
+def _limits(max_agents: int | None, max_decompressed_mb: float | None) -> None:
+    from maple.limits import set_limits
+
+    set_limits(max_agents=max_agents, max_decompressed_mb=max_decompressed_mb)
+
+
+def _compact(summary: dict) -> dict:
+    """The part of a scene summary that :func:`~maple.scene.summary.set_summary` reads (a
+    generate of many scenes keeps one of these per scene, not the whole summary)."""
+    a = summary["agents"]
+    return {"agents": {"total": a["total"], "by_role": a["by_role"],
+                       "by_type": {t: {"all": sum(row.values())}
+                                   for t, row in a["by_type"].items()}},
+            "duration_s": summary["duration_s"], "scenario_type": summary["scenario_type"],
+            "ability": summary["ability"], "source": summary["source"],
+            "warnings": {"count": summary.get("warnings", {}).get("count", 0)},
+            "notes": summary.get("notes", [])}
 
 
 def _progress(iterable, total: int, desc: str):
@@ -65,7 +93,8 @@ def scenes_generate(
     types: Annotated[str, typer.Option(
         "--types", help="Comma-separated scenario types, or 'all'. See `maple scenes types`.")
     ] = "all",
-    n: Annotated[int, typer.Option("--n", min=1, help="Number of scenes.")] = 16,
+    n: Annotated[int, typer.Option("--n", min=1, help="Number of scenes (at most 1,000,000, "
+                                                      "or $MAPLE_MAX_SCENES).")] = 16,
     seed: Annotated[int, typer.Option("--seed", help="Base seed; scene i uses a seed derived "
                                                      "from (seed, i).")] = 0,
     fmt: Annotated[str, typer.Option("--format", help="File format: json or json.gz.")
@@ -79,6 +108,7 @@ def scenes_generate(
                            "for `maple eval --suite dir:PATH`).")] = 15.0,
 ) -> None:
     """Generate N scenes with the built-in scenario generator and print their summary."""
+    from maple.limits import current, how_to_raise
     from maple.scene.generator import generate_scenes, list_scenario_types
     from maple.scene.io import save_scene
     from maple.scene.summary import format_set_summary, scene_summary
@@ -88,10 +118,16 @@ def scenes_generate(
     valid = list_scenario_types()
     chosen = None if types.strip() in ("", "all") else [t.strip() for t in types.split(",")
                                                         if t.strip()]
+    if chosen == []:
+        raise MapleInputError(f"no scenario type named in {types!r}; valid types: "
+                              f"{', '.join(valid)}", field="--types")
     for t in chosen or []:
         if t not in valid:
             raise MapleInputError(f"unknown scenario type {t!r}; valid types: {', '.join(valid)}",
                                   field="--types")
+    if n > current().max_scenes:
+        raise MapleInputError(f"{n:,} scenes is more than the limit of {current().max_scenes:,} "
+                              f"({how_to_raise('max_scenes')})", field="--n")
     from maple.scene.generator import MIN_DURATION_S
 
     if not (MIN_DURATION_S <= duration <= 600.0):  # NaN fails too
@@ -99,23 +135,27 @@ def scenes_generate(
                               field="--duration")
     if workers == 0:
         workers = 1 if n < 16 else max(1, min(8, os.cpu_count() or 1))
-    out.mkdir(parents=True, exist_ok=True)
+    check_output_dir(out, "--out")
+    stream = generate_scenes(chosen, n, seed, workers=workers, with_report=True,
+                             duration_s=duration)  # checks everything before the folder exists
+    make_dir(out, "--out")
     summaries = []
     raw = {"collisions": 0, "red_light_runs": 0, "stop_sign_violations": 0}
     final = dict(raw)
     redrawn = 0
-    stream = generate_scenes(chosen, n, seed, workers=workers, with_report=True,
-                             duration_s=duration)
-    for scene, report in _progress(stream, n, "generate"):
-        save_scene(scene, _scene_path(out, scene.meta.scene_id, fmt))
-        summaries.append(scene_summary(scene, _roles(scene)))
-        redrawn += report["attempts"] > 1
-        for k in raw:
-            raw[k] += report["raw"][k]
-            final[k] += report["final"][k]
-    agg = _write_set_summary(out, summaries, {"expert_log_violations": final,
-                                              "raw_expert_violations": raw,
-                                              "redrawn_scenes": redrawn})
+    try:
+        for scene, report in _progress(stream, n, "generate"):
+            save_scene(scene, _scene_path(out, scene.meta.scene_id, fmt))
+            summaries.append(_compact(scene_summary(scene, _roles(scene))))
+            redrawn += report["attempts"] > 1
+            for k in raw:
+                raw[k] += report["raw"][k]
+                final[k] += report["final"][k]
+        agg = _write_set_summary(out, summaries, {"expert_log_violations": final,
+                                                  "raw_expert_violations": raw,
+                                                  "redrawn_scenes": redrawn})
+    except OSError as err:
+        raise writing_error(err, out) from None
     typer.echo(format_set_summary(agg))
     typer.echo(f"expert logs:       {final['collisions']} collisions, "
                f"{final['red_light_runs']} red-light runs, {final['stop_sign_violations']} "
@@ -143,6 +183,8 @@ def scenes_import(
                                                       "(needs the commonroad extra).")],
     file_format: Annotated[str, typer.Option("--file-format", help="json or json.gz.")
                            ] = "json.gz",
+    max_agents: MaxAgents = None,
+    max_decompressed_mb: MaxDecompressedMb = None,
 ) -> None:
     """Import real driving data (Argoverse 2 scenarios and sensor logs, Waymo Open Motion,
     Bench2Drive, CommonRoad) as scenes."""
@@ -156,16 +198,22 @@ def scenes_import(
     if file_format not in ("json", "json.gz"):
         raise MapleInputError(f"unknown file format {file_format!r} (allowed: json, json.gz)",
                               field="--file-format")
+    _limits(max_agents, max_decompressed_mb)
+    check_output_dir(out, "--out")
     scenes = import_scenes(fmt, path)
-    out.mkdir(parents=True, exist_ok=True)
+    make_dir(out, "--out")
     summaries = []
-    for scene in _progress(scenes, len(scenes), "import"):
-        p = save_scene(scene, _scene_path(out, scene.meta.scene_id, file_format))
-        summaries.append(scene_summary(scene, _roles(scene)))
-        typer.echo(f"{scene.meta.scene_id} -> {p}")
-        for line in format_warnings(summaries[-1]):
-            typer.echo("  " + line)
-    typer.echo(format_set_summary(_write_set_summary(out, summaries)))
+    try:
+        for scene in _progress(scenes, len(scenes), "import"):
+            p = save_scene(scene, _scene_path(out, scene.meta.scene_id, file_format))
+            summaries.append(scene_summary(scene, _roles(scene)))
+            typer.echo(f"{scene.meta.scene_id} -> {p}")
+            for line in format_warnings(summaries[-1]):
+                typer.echo("  " + line)
+        agg = _write_set_summary(out, summaries)
+    except OSError as err:
+        raise writing_error(err, out) from None
+    typer.echo(format_set_summary(agg))
 
 
 @scenes_app.command("info")
@@ -173,10 +221,14 @@ def scenes_info(
     path: Annotated[Path, typer.Argument(help="A scene file or a folder of scene files.")],
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of text.")
                        ] = False,
+    max_agents: MaxAgents = None,
+    max_decompressed_mb: MaxDecompressedMb = None,
 ) -> None:
     """Agents by type and role, duration, map elements, scenario type and ability."""
     from maple.scene.io import load_scene, no_scene_files_error, scene_files
     from maple.scene.summary import format_set_summary, format_summary, scene_summary, set_summary
+
+    _limits(max_agents, max_decompressed_mb)
 
     files = scene_files(path)
     if not files:
@@ -211,6 +263,8 @@ def scenes_render(
                                                                 "--view ego.")] = 120.0,
     size: Annotated[int, typer.Option("--size", min=64, max=8192, help="Image size in px.")
                     ] = 1024,
+    max_agents: MaxAgents = None,
+    max_decompressed_mb: MaxDecompressedMb = None,
 ) -> None:
     """Draw a scene top-down into a PNG for a quick look."""
     from maple.scene.io import load_scene
@@ -220,14 +274,19 @@ def scenes_render(
         raise MapleInputError(f"unknown view {view!r} (allowed: ego, map)", field="--view")
     if output.suffix.lower() != ".png":
         raise MapleInputError("output must be a .png file", source=output)
+    check_output_file(output, "--output")
+    _limits(max_agents, max_decompressed_mb)
     scene = load_scene(path)
     if step is None:
         step = _default_step(scene)
     if not 0 <= step < scene.num_steps:
         raise MapleInputError(f"step {step} out of range 0..{scene.num_steps - 1}",
                               field="--step")
-    render_scene(scene, output, step=step, size=size, view=view, span=span,
-                 roles=_role_codes(scene, step))
+    try:
+        render_scene(scene, output, step=step, size=size, view=view, span=span,
+                     roles=_role_codes(scene, step))
+    except OSError as err:
+        raise writing_error(err, output) from None
     typer.echo(f"wrote {output}")
 
 
@@ -275,14 +334,28 @@ _register()
 
 
 def main() -> None:
+    """Runs the CLI: a mistake in the input (:class:`MapleError`, or a usage error such as a
+    bad option value) prints one line ``error: ...`` and exits 2, never a traceback."""
+    from typer.exceptions import Abort, TyperException
+
     try:
-        app()
+        rc = app(standalone_mode=False)
     except MapleError as err:
         _err(str(err))
         sys.exit(2)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, Abort):
         _err("interrupted")
         sys.exit(130)
+    except TyperException as err:  # click's usage errors: one line, not a usage box
+        ctx = getattr(err, "ctx", None)
+        if type(err).__name__ == "NoArgsIsHelpError":  # bare `maple` / `maple scenes`: help
+            typer.echo(err.format_message(), err=True)
+        else:
+            hint = f" (see `{ctx.command_path} --help`)" if ctx is not None else ""
+            _err(" ".join(err.format_message().split()) + hint)
+        sys.exit(getattr(err, "exit_code", 2))
+    if isinstance(rc, int) and rc:
+        sys.exit(rc)
 
 
 if __name__ == "__main__":

@@ -20,7 +20,12 @@ def eval_command(
              "real-data samples of every format, $MAPLE_REAL_DATA) or dir:PATH "
              "(every scene file in a folder, e.g. imported real scenes)")] = "b2d-lite",
     checkpoint: Annotated[Path | None, typer.Option(
-        help="A trained model (model.json of a run): needed for --policy maple.")] = None,
+        help="A trained model (a run folder, its model.json or a stage checkpoint's .json): "
+             "needed for --policy maple.")] = None,
+    trust_config: Annotated[bool, typer.Option(
+        "--trust-config", help="Build the checkpoint's model even when its config asks for "
+        "more than the limits (over 200M parameters, pretrained weights from a folder): only "
+        "for a checkpoint you trust.")] = False,
     policy: Annotated[str, typer.Option(
         help="maple (the checkpoint, one forward pass per replan, rollout off), expert (the "
              "privileged rule-based planner) or cv (constant velocity).")] = "maple",
@@ -52,17 +57,20 @@ def eval_command(
 
     from maple.eval.runner import PolicySpec, evaluate, write_report
     from maple.eval.suites import get_suite
+    from maple.outpaths import check_output_dir
 
-    spec = PolicySpec(policy, str(checkpoint) if checkpoint else None, agents,
-                      replan_hz, ego_mode).check()
     if checkpoint is not None:
         if not checkpoint.exists():
             raise MapleInputError("no such checkpoint", source=checkpoint)
-        from maple.train.trainer import load_model
+        from maple.train.trainer import find_checkpoint, load_model
 
-        load_model(checkpoint)  # a clear error here, not one per worker
-    routes = get_suite(suite, limit=limit)
+        checkpoint = find_checkpoint(checkpoint)  # a run folder: its model.json
+        load_model(checkpoint, trust_config=trust_config)  # a clear error here, not per worker
+    spec = PolicySpec(policy, str(checkpoint) if checkpoint else None, agents,
+                      replan_hz, ego_mode, trust_config).check()
     out_dir = out or Path("out/eval") / f"{suite.replace(':', '_').replace('/', '_')}-{policy}"
+    check_output_dir(out_dir, "--out")  # before the routes run, not after
+    routes = get_suite(suite, limit=limit)
     if commonroad_solutions is not None:
         from maple.data.commonroad import _require
 
@@ -108,16 +116,17 @@ def eval_command(
 
 
 def _log(path: Path, outcomes) -> None:
-    import os
-
+    from maple.fileio import new_temp, replace_temp
     from workbench.rerun_log import SimLogger
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".partial.rrd")
-    with SimLogger(tmp) as log:
-        for i, o in enumerate(outcomes):
-            log.begin_route(o.scene, o.record.route_id, index=i)
-            for k, state in enumerate(o.steps or []):
-                log.step(k, state)
-            log.end_route(o.result)
-    os.replace(tmp, path)
+    tmp = new_temp(path)
+    try:
+        with SimLogger(tmp) as log:
+            for i, o in enumerate(outcomes):
+                log.begin_route(o.scene, o.record.route_id, index=i)
+                for k, state in enumerate(o.steps or []):
+                    log.step(k, state)
+                log.end_route(o.result)
+        replace_temp(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)

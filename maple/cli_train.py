@@ -20,7 +20,8 @@ def train_command(
     resume: Annotated[bool, typer.Option(
         help="Continue from the newest checkpoint of each stage's folder.")] = False,
     init: Annotated[Path | None, typer.Option(
-        help="Checkpoint the first stage starts from (default: the previous stage's).")] = None,
+        help="Checkpoint the first stage starts from: a checkpoint's .json or a run / stage "
+             "folder (default: the previous stage's).")] = None,
     observer: Annotated[list[str] | None, typer.Option(
         help="Observer receiving rollout traces, 'package.module:Class' (repeatable).")] = None,
     log_rerun: Annotated[bool, typer.Option(
@@ -36,6 +37,7 @@ def train_command(
     """Train MAPLE: pretraining, rollout SFT and GRPO (each resumable; checkpoints in
     <out_dir>/<name>/)."""
     from maple.configio import field_docs
+    from maple.fileio import atomic_write_text
     from maple.train.hooks import ObserverList, load_observer
     from maple.train.trainer import TrainConfig, load_train_config, train
 
@@ -48,10 +50,13 @@ def train_command(
     cfg = load_train_config(config, set_ or ())
     obs = [load_observer(s) for s in observer or ()]
     if log_rerun:
-        if rerun_every < 1:
-            from maple.errors import MapleInputError
+        from maple.errors import MapleInputError
 
+        if rerun_every < 1:
             raise MapleInputError("must be at least 1", field="--rerun-every")
+        if rerun_dir.exists() and not rerun_dir.is_dir():
+            raise MapleInputError("exists and is not a folder", source=rerun_dir,
+                                  field="--rerun-dir")
         # the Rerun logger lives in workbench/ and is imported lazily (maple/ never imports it)
         obs.append(load_observer("workbench.rerun_log:RerunObserver", out_dir=str(rerun_dir),
                                  every=rerun_every))
@@ -67,10 +72,7 @@ def train_command(
         typer.echo(f"{st}: {entry['steps']} steps -> {entry['checkpoint']}"
                    + (f" | held-out {line}" if line else ""))
     typer.echo(f"model: {summary['checkpoint']}")
-    out = Path(summary["run_dir"]) / "summary.json"
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(json.dumps(summary, indent=2))
-    tmp.replace(out)
+    atomic_write_text(Path(summary["run_dir"]) / "summary.json", json.dumps(summary, indent=2))
 
 
 def _with_trace_every(cfg):

@@ -29,6 +29,9 @@ import ast
 import dataclasses
 import enum
 import inspect
+import math
+import os
+import stat
 import textwrap
 import tomllib
 import types
@@ -46,6 +49,10 @@ EXTENDS_KEY = "extends"
 _NONE_WORDS = ("none", "null")
 _TRUE_WORDS = ("true", "yes", "on", "1")
 _FALSE_WORDS = ("false", "no", "off", "0")
+MAX_ABS_FLOAT = 1e9
+"""Every float field is finite and at most this in magnitude (none of maple's needs more)."""
+MAX_CONFIG_BYTES = 4 * 2**20
+"""A config file is at most this large."""
 
 
 # ----------------------------------------------------------------------------- public API
@@ -121,7 +128,13 @@ def field_docs(cls: type) -> dict[str, str]:
 
 def _read_chain(path: Path, seen: tuple[Path, ...] = ()) -> list[tuple[Path, dict[str, Any]]]:
     """The layers of ``path``: its ``extends`` chain first, then the file itself."""
-    resolved = path.resolve()
+    try:
+        resolved = path.resolve(strict=True)
+    except FileNotFoundError:
+        raise MapleInputError("config file not found", source=path) from None
+    except (OSError, RuntimeError) as e:  # a symlink loop (RuntimeError before Python 3.13)
+        reason = getattr(e, "strerror", None) or str(e)
+        raise MapleInputError(f"cannot open the config file ({reason})", source=path) from None
     if resolved in seen:
         chain = " -> ".join(str(p) for p in (*seen, resolved))
         raise MapleInputError(f"'extends' forms a cycle: {chain}", source=path, field=EXTENDS_KEY)
@@ -147,23 +160,38 @@ def _read_chain(path: Path, seen: tuple[Path, ...] = ()) -> list[tuple[Path, dic
 
 def _read_toml(path: Path) -> dict[str, Any]:
     try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+        with os.fdopen(fd, "rb") as f:
+            mode = os.fstat(f.fileno()).st_mode
+            if stat.S_ISDIR(mode):
+                raise IsADirectoryError
+            if not stat.S_ISREG(mode):
+                raise MapleInputError("not a regular file", source=path)
+            raw = f.read(MAX_CONFIG_BYTES + 1)
+        if len(raw) > MAX_CONFIG_BYTES:
+            raise MapleInputError(f"larger than {MAX_CONFIG_BYTES >> 20} MiB: not a config file",
+                                  source=path)
+        return tomllib.loads(raw.decode("utf-8"))
     except FileNotFoundError:
         raise MapleInputError("config file not found", source=path) from None
     except IsADirectoryError:
         raise MapleInputError("is a folder, not a config file", source=path) from None
+    except OSError as e:
+        raise MapleInputError(f"cannot read the config file ({e.strerror or e})",
+                              source=path) from None
     except tomllib.TOMLDecodeError as e:
         raise MapleInputError(f"not valid TOML ({e})", source=path) from None
     except UnicodeDecodeError:
         raise MapleInputError("not valid TOML (not UTF-8 text)", source=path) from None
+    except ValueError as e:  # e.g. an integer beyond Python's 4300-digit conversion limit
+        raise MapleInputError(f"not a usable TOML value ({e})", source=path) from None
 
 
 def _parse_literal(text: str) -> Any:
     """A TOML literal (``3``, ``1e-4``, ``true``, ``[1, 2]``, ``"x"``), else the bare string."""
     try:
         return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
+    except ValueError:  # not TOML (TOMLDecodeError), or an integer beyond 4300 digits
         return text
 
 
@@ -279,7 +307,15 @@ def _convert(value: Any, tp: Any, *, source: str, key: str, current: Any = None)
         raise _type_error(value, "an integer", source, key)
     if tp is float:
         if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return float(value)
+            try:
+                x = float(value)
+            except OverflowError:
+                x = math.inf
+            if not (math.isfinite(x) and abs(x) <= MAX_ABS_FLOAT):
+                raise MapleInputError(
+                    f"must be a finite number of magnitude at most {MAX_ABS_FLOAT:g}, got "
+                    f"{value!r}", source=source, field=key)
+            return x
         raise _type_error(value, "a number", source, key)
     if tp is str:
         if isinstance(value, str):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -137,3 +138,97 @@ def test_import_unknown_format_and_bad_path(tmp_path) -> None:
     r = run("scenes", "import", "--format", "womd", str(tmp_path / "missing"), "--out",
             str(tmp_path / "o"))
     assert r.returncode == 2 and "Traceback" not in r.stderr
+
+
+# -- issue 13: outputs of the wrong kind, unwritable outputs, absurd inputs: one line, exit 2,
+# nothing written
+
+
+def _one_line_error(r: subprocess.CompletedProcess, *words: str) -> None:
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+
+
+def _tree(root: Path) -> list[str]:
+    return sorted(str(p.relative_to(root)) for p in root.rglob("*"))
+
+
+def test_outputs_of_the_wrong_kind_are_refused_before_any_work(tmp_path) -> None:
+    scene = save_scene(tiny_scene(), tmp_path / "s.json")
+    (tmp_path / "DIR.png").mkdir()
+    (tmp_path / "FILE").write_text("keep")
+    before = _tree(tmp_path)
+    _one_line_error(run("scenes", "render", str(scene), "-o", str(tmp_path / "DIR.png")),
+                    "DIR.png", "--output", "is a folder")
+    _one_line_error(run("scenes", "generate", "--n", "1", "--out", str(tmp_path / "FILE")),
+                    "FILE", "--out", "not a folder")
+    _one_line_error(run("scenes", "generate", "--n", "1",
+                        "--out", str(tmp_path / "FILE" / "sub")), "is not a folder")
+    _one_line_error(run("scenes", "import", "--format", "womd", str(scene),
+                        "--out", str(tmp_path / "FILE")), "--out", "not a folder")
+    # eval: refused before the routes run (the smoke suite would take seconds per route)
+    r = run("eval", "--suite", "smoke", "--policy", "cv", "--out", str(tmp_path / "FILE"))
+    _one_line_error(r, "FILE", "--out")
+    assert _tree(tmp_path) == before
+    assert (tmp_path / "FILE").read_text() == "keep"
+
+
+def test_unwritable_outputs_are_one_line(tmp_path) -> None:
+    scene = save_scene(tiny_scene(), tmp_path / "s.json")
+    _one_line_error(run("scenes", "render", str(scene), "-o", "/proc/x.png"), "/proc/x.png")
+    _one_line_error(run("scenes", "generate", "--n", "1", "--out", "/proc/x"), "/proc/x")
+    _one_line_error(run("scenes", "import", "--format", "womd", str(scene), "--out", "/proc/x"),
+                    "/proc/x", "--out")
+    _one_line_error(run("eval", "--suite", "smoke", "--policy", "cv", "--out", "/proc/x/e"),
+                    "/proc/x/e", "--out")
+    assert not Path("/proc/x").exists()
+
+
+def test_generate_with_no_types_creates_nothing(tmp_path) -> None:
+    out = tmp_path / "o"
+    _one_line_error(run("scenes", "generate", "--types", ",,,", "--n", "1", "--out", str(out)),
+                    "--types", "HighwayCutIn")
+    assert not out.exists()
+
+
+def test_generate_n_beyond_the_limit_is_refused_at_once(tmp_path) -> None:
+    out = tmp_path / "o"
+    r = run("scenes", "generate", "--n", "100000000", "--out", str(out))
+    _one_line_error(r, "--n", "100,000,000", "MAPLE_MAX_SCENES")
+    assert not out.exists()
+
+
+def test_absurd_scene_values_are_one_line_errors(tmp_path) -> None:
+    doc = json.loads((save_scene(tiny_scene(num_steps=11), tmp_path / "s.json")).read_text())
+    cases = {
+        "dt": (lambda d: d["meta"].update(dt=1e-300), "meta.dt"),
+        "planner": (lambda d: d["agents"][1].update(planner=500), "agents[1].planner"),
+        "lanes": (lambda d: d["map"]["lanes"][0]["centerline"][0].__setitem__(0, 1e200),
+                  "map.lanes[0].centerline[0]"),
+        "ego": (lambda d: d["agents"][0].update(x=[(v + 1) * 1e15 for v in d["agents"][0]["x"]]),
+                "agents[0].x[0]"),
+    }
+    for name, (fn, field) in cases.items():
+        d = json.loads(json.dumps(doc))
+        fn(d)
+        p = tmp_path / f"{name}.json"
+        p.write_text(json.dumps(d))
+        _one_line_error(run("scenes", "info", str(p)), str(p), field)
+        png = tmp_path / f"{name}.png"
+        _one_line_error(run("scenes", "render", str(p), "-o", str(png)), field)
+        assert not png.exists()
+
+
+def test_max_agents_flag_and_environment(tmp_path) -> None:
+    p = save_scene(tiny_scene(), tmp_path / "s.json")
+    _one_line_error(run("scenes", "info", str(p), "--max-agents", "3"),
+                    "agents: 4 is more than the limit of 3")
+    r = subprocess.run([sys.executable, "-m", "maple.cli", "scenes", "info", str(p)],
+                       capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "MAPLE_MAX_AGENTS": "2"})
+    _one_line_error(r, "MAPLE_MAX_AGENTS")
+    r = run("scenes", "info", str(p), "--max-agents", "4", "--max-decompressed-mb", "1")
+    assert r.returncode == 0, r.stderr

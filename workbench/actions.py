@@ -24,6 +24,7 @@ from workbench.edits import SCENE_SUFFIXES, safe_path, save_scene_json
 from workbench.panels import list_files
 from workbench.rerun_log import ROLES
 from workbench.session import Setup
+from workbench.tempfiles import write_error
 
 
 def _quat(yaw: float) -> tuple[float, float, float, float]:
@@ -201,7 +202,11 @@ class EditActions:
         self._changed()
 
     def save(self) -> None:
-        path = save_scene_json(self.session.scene, self.save_name.value, self.app.scenes_dir)
+        target = safe_path(self.save_name.value, self.app.scenes_dir)
+        try:
+            path = save_scene_json(self.session.scene, target, self.app.scenes_dir)
+        except OSError as err:
+            raise write_error(err, target, "save as") from None
         rel = path.relative_to(self.app.scenes_dir)
         self.scene_file.options = ["(none)", *list_files(self.app.scenes_dir, SCENE_SUFFIXES)]
         self.info(f"saved `{rel}` in the scenes folder")

@@ -12,6 +12,12 @@ worker coalesces bursts of requests (a drag, several fields) into one rollout of
 state and builds its arrays; the *send* thread assigns them to the handles and flushes. The
 next rollout starts as soon as the previous arrays are built, while they are being sent; a
 computed redraw that is not sent yet is replaced by a newer one (only the newest is drawn).
+The buttons that change the state or do heavy work (load, generate, apply setups, export, ...)
+run one at a time on the tab's :class:`~workbench.action_queue.ActionQueue`, bursts of the
+same button coalesced, so one tab cannot flood the shared thread pool.
+
+The server starts only on an address :func:`workbench.web_server.check_bind` accepts, and
+refuses websockets from other web pages (:class:`workbench.web_server.OriginPolicy`).
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Hashable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,11 +33,12 @@ from typing import Any
 import numpy as np
 import viser
 
-from maple.errors import MapleError
+from maple.errors import MapleError, MapleInputError
 from maple.scene.generator import generate_scene
 from maple.scene.io import load_scene
 from maple.scene.types import Scene
 from workbench import views
+from workbench.action_queue import ActionQueue
 from workbench.actions import EditActions
 from workbench.edits import SCENE_SUFFIXES
 from workbench.panels import DEFAULT_SCENE, GuiPanels, list_files
@@ -39,11 +46,17 @@ from workbench.replay import MAP_COLORS, RecordingActions
 from workbench.rerun_log import BOX_HEIGHT, SampleView, sample_view
 from workbench.scene_draw import SceneDrawer
 from workbench.session import LoadedModel, Session
+from workbench.web_server import OriginPolicy, check_bind, origin_checked_serve
 
 log = logging.getLogger(__name__)
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 PLAY_INTERVAL_S = 0.5
+FIRST_SCENE_MAX_BYTES = 2_000_000
+"""The largest scene file the server loads at start (the first of ``--scenes``)."""
+FIRST_SCENE_TRIES = 5
+BUSY_NOTICE_S = 3.0
+"""A tab told its queue is full is told again at most this often."""
 
 
 def is_loopback(host: str) -> bool:
@@ -57,48 +70,70 @@ class WorkbenchApp:
     ``scenes_dir`` the scene browser's folder (also where edited scenes are saved);
     ``recordings_dir`` the recordings picker's folder (also where comparisons are exported);
     ``recording`` a recording to offer first; ``scene`` the first scene of every client (None:
-    the first file of ``scenes_dir``, else a generated one).
+    the first file of ``scenes_dir`` of at most :data:`FIRST_SCENE_MAX_BYTES`, else a
+    generated one); ``allow_origins`` / ``allow_any_origin``: the web pages besides the
+    served one that may connect (:class:`workbench.web_server.OriginPolicy`). The address is
+    checked before viser starts (:func:`workbench.web_server.check_bind`).
     """
 
     def __init__(self, models: Mapping[str, LoadedModel], *, scenes_dir: str | Path,
                  recordings_dir: str | Path, recording: str | Path | None = None,
                  scene: Scene | None = None, host: str = "127.0.0.1", port: int = 8080,
-                 verbose: bool = False):
+                 verbose: bool = False, allow_origins: Sequence[str] = (),
+                 allow_any_origin: bool = False):
         if not models:
             raise ValueError("the workbench needs at least one model")
+        check_bind(host)  # viser hangs on an address it cannot bind
+        self.origins = OriginPolicy.make(host, allow_origins, allow_any_origin)
         self.models = dict(models)
         self.scenes_dir = Path(scenes_dir).resolve()
         self.recordings_dir = Path(recordings_dir).resolve()
-        self.scenes_dir.mkdir(parents=True, exist_ok=True)
-        self.recordings_dir.mkdir(parents=True, exist_ok=True)
+        for flag, folder in (("--scenes", self.scenes_dir), ("--recordings",
+                                                            self.recordings_dir)):
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+            except OSError as err:
+                raise MapleInputError(f"cannot use it as a folder: {err.strerror or err}",
+                                      source=folder, field=flag) from None
         self.recording = None if recording is None else Path(recording).resolve()
         self.host, self.warning = host, None
         if not is_loopback(host):
             self.warning = (f"bound to {host}: the workbench is reachable from other machines "
                             "and anyone who reaches it can run the model and write scenes")
-            log.warning(self.warning)
         self.first_scene = scene or self._initial_scene()
         self.lock = threading.Lock()
         self.clients: dict[int, ClientView] = {}
         self.connected = threading.Condition(self.lock)
-        self.server = viser.ViserServer(host=host, port=port, label="MAPLE workbench",
-                                        verbose=verbose)
+        with origin_checked_serve(self.origins):
+            self.server = viser.ViserServer(host=host, port=port, label="MAPLE workbench",
+                                            verbose=verbose)
         self.port = self.server.get_port()
+        if self.warning:  # said once the bind happened
+            log.warning(self.warning)
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
 
     def _initial_scene(self) -> Scene:
-        for name in list_files(self.scenes_dir, SCENE_SUFFIXES):
+        """The first scene file of the folder that loads and is small enough to load at
+        start (a larger one is offered in the picker, loaded when picked), else a generated
+        one; at most :data:`FIRST_SCENE_TRIES` files are tried."""
+        for name in list_files(self.scenes_dir, SCENE_SUFFIXES)[:FIRST_SCENE_TRIES]:
+            path = self.scenes_dir / name
             try:
-                return load_scene(self.scenes_dir / name)
-            except MapleError as err:
+                size = path.stat().st_size
+                if size > FIRST_SCENE_MAX_BYTES:
+                    log.warning("not loading %s at start (%d bytes); pick it in the page",
+                                name, size)
+                    continue
+                return load_scene(path)
+            except (MapleError, OSError) as err:
                 log.warning("skipping %s: %s", name, err)
         return generate_scene(*DEFAULT_SCENE)
 
     @property
     def url(self) -> str:
-        host = "127.0.0.1" if self.host in ("0.0.0.0", "::") else self.host
-        return f"http://{host}:{self.port}"
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "::", "") else self.host
+        return f"http://{'[' + host + ']' if ':' in host else host}:{self.port}"
 
     @property
     def trained(self) -> bool:
@@ -205,6 +240,9 @@ class ClientView(GuiPanels, EditActions, RecordingActions):
         self.gizmo = None
         self.replay: Any = None  # a recordings.TraceData being replayed, or None
         self.replay_data: Any = None
+        self._busy_told = 0.0
+        self.actions = ActionQueue(lambda fn: self.guarded(fn)(),
+                                   name=f"actions-{client.client_id}")
         self._build_gui()
         self._sync_scene_widgets()
         self._set_camera()
@@ -228,6 +266,7 @@ class ClientView(GuiPanels, EditActions, RecordingActions):
 
     def stop(self) -> None:
         self.running = False
+        self.actions.stop()
         with self.wake:
             self.wake.notify_all()
         with self.outbox_ready:
@@ -296,6 +335,8 @@ class ClientView(GuiPanels, EditActions, RecordingActions):
     def idle(self) -> bool:
         """Nothing requested, being computed, waiting to be sent or being sent (tests,
         benchmarks: read it after the requests of interest were made)."""
+        if not self.actions.idle():
+            return False
         with self.wake:
             if self.pending is not None or self._computing:
                 return False
@@ -328,6 +369,22 @@ class ClientView(GuiPanels, EditActions, RecordingActions):
             except Exception as err:
                 log.exception("callback failed")
                 self.error(f"internal error: {err!r}")
+        return cb
+
+    def queued(self, fn: Callable[[], Any], key: Hashable | None = None
+               ) -> Callable[[Any], None]:
+        """A GUI callback that queues ``fn`` on the tab's :class:`ActionQueue` (run by its
+        worker, guarded; bursts of the same ``key`` coalesced)."""
+        def cb(_event: Any = None) -> None:
+            if self.actions.submit(fn, key) or not self.running:
+                return
+            now = time.monotonic()
+            if now - self._busy_told > BUSY_NOTICE_S:
+                self._busy_told = now
+                self.client.add_notification(
+                    "Busy", f"{self.actions.limit} actions are waiting: this click was "
+                    "dropped, click again when they are done", color="yellow",
+                    auto_close_seconds=4.0)
         return cb
 
     # -- view ------------------------------------------------------------------------------

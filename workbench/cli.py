@@ -99,6 +99,10 @@ def record(
     planner: Annotated[list[str] | None, typer.Option(help=SETUP_HELP)] = None,
     t: Annotated[int | None, typer.Option(help="Window start step (default: the first).")] = None,
     seed: Annotated[int, typer.Option(help="Seed of sampled setups.")] = 0,
+    trust_config: Annotated[bool, typer.Option(
+        "--trust-config", help="Build a checkpoint's model even when its config asks for more "
+        "than the limits (over 200M parameters, pretrained weights from a folder): only for a "
+        "checkpoint you trust.")] = False,
 ) -> None:
     """Record the latent rollouts of one scene, one per planner setup, side by side in one
     Rerun recording (to share a case with a colleague)."""
@@ -108,9 +112,12 @@ def record(
     from maple.data.samples import make_sample, valid_windows
     from maple.rollout import rollout
     from workbench.rerun_log import RolloutLogger
+    from workbench.tempfiles import new_temp, replace_temp, write_error
 
     if out.suffix != ".rrd":
         raise MapleInputError("the output must be a .rrd file", source=out)
+    if out.is_dir():
+        raise MapleInputError("is a folder, not a .rrd file", source=out)
     if checkpoint is None:
         from maple.data.config import SampleConfig
         from maple.model import MapleModel, ModelConfig
@@ -121,8 +128,10 @@ def record(
     else:
         from maple.train.trainer import load_model
 
-        model, cfg = load_model(checkpoint)
+        model, cfg = load_model(checkpoint, trust_config=trust_config)
         data = cfg.sample
+    setups = planner or ["default", "selector"]
+    parsed = [parse_setup(text, model.num_planners) for text in setups]  # before any file
     sc = _load_scene(scene)
     wins = valid_windows(sc, data)
     if not wins:
@@ -133,25 +142,30 @@ def record(
         raise MapleInputError(f"t={start} is not a valid window start (valid: {wins[0]}.."
                               f"{wins[-1]})", field="--t")
     batch = collate([make_sample(sc, start, data)])
-    setups = planner or ["default", "selector"]
     gen = torch.Generator().manual_seed(seed)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".partial.rrd")
-    with RolloutLogger(tmp) as log:
-        log.log_map(sc)
-        for i, text in enumerate(setups):
-            kw = parse_setup(text, model.num_planners)
-            k = kw.pop("planner")
-            po = None if k is None else torch.full((1, batch.num_reactive), k)
-            with torch.no_grad():
-                tr = rollout(model, batch, planner_override=po, generator=gen, **kw)
-            name = "".join(c if c.isalnum() else "_" for c in text) or f"setup{i}"
-            log.log_trace(tr.detach(), train_step=i, prefix=name)
-            r = tr.rewards
-            typer.echo(f"{text}: return {float(r.total[0]):.2f}, collisions "
-                       f"{int(tr.collision[0, :, 1:].any(-1).sum())}, min TTC "
-                       f"{float(tr.ttc[0, :, 1:].min()):.2f} s")
-    os.replace(tmp, out)
+    tmp = None
+    try:
+        tmp = new_temp(out)  # O_EXCL beside the output; renamed over it when complete
+        with RolloutLogger(tmp) as log:
+            log.log_map(sc)
+            for i, (text, kw) in enumerate(zip(setups, parsed, strict=True)):
+                kw = dict(kw)
+                k = kw.pop("planner")
+                po = None if k is None else torch.full((1, batch.num_reactive), k)
+                with torch.no_grad():
+                    tr = rollout(model, batch, planner_override=po, generator=gen, **kw)
+                name = "".join(c if c.isalnum() else "_" for c in text) or f"setup{i}"
+                log.log_trace(tr.detach(), train_step=i, prefix=name)
+                r = tr.rewards
+                typer.echo(f"{text}: return {float(r.total[0]):.2f}, collisions "
+                           f"{int(tr.collision[0, :, 1:].any(-1).sum())}, min TTC "
+                           f"{float(tr.ttc[0, :, 1:].min()):.2f} s")
+        replace_temp(tmp, out)
+    except OSError as err:
+        raise write_error(err, out, "--out") from None
+    finally:
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
     typer.echo(f"wrote {out} ({len(setups)} setups of {sc.meta.scene_id} at t={start})")
 
 
@@ -169,13 +183,20 @@ def open_(
 ) -> None:
     """Open a recording in the Rerun viewer bundled with rerun-sdk; without a display, serve
     the web viewer on 127.0.0.1 and print its address."""
-    from workbench.recordings import list_entities
+    from workbench.recordings import check_complete, list_entities
+    from workbench.web_server import check_bind
 
     list_entities(path)  # a clear error for a missing or corrupted file
+    check_complete(path)  # the viewer would show a cut file without a word
+    if not 1 <= port <= 65534:
+        raise MapleInputError(f"port must be 1..65534 (the next one serves the data), got "
+                              f"{port}", field="--port")
+    use_web = (not _has_display()) if web is None else web
+    if use_web:
+        check_bind(host)
     exe = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
     if exe is None:
         raise MapleInputError("the rerun viewer binary is not installed (pip install rerun-sdk)")
-    use_web = (not _has_display()) if web is None else web
     if not use_web:
         os.execv(exe, [exe, str(path)])
     if host not in ("127.0.0.1", "localhost", "::1"):
@@ -212,10 +233,37 @@ def serve(
         help="torch CPU threads for the rollouts (default 1: a rollout is many small ops, and "
              "on a small machine shared with a browser one thread was fastest; 0: torch's "
              "default).")] = 1,
+    allow_origin: Annotated[list[str] | None, typer.Option(
+        help="Also accept the websocket of pages from this origin (scheme://host[:port]), "
+             "repeatable. By default only the served address and its loopback aliases are "
+             "accepted, so that another web page open in the browser cannot drive the "
+             "workbench.")] = None,
+    allow_any_origin: Annotated[bool, typer.Option(
+        help="Accept the websocket of any web page (unsafe: any site open in the browser can "
+             "run the model and write scenes).")] = False,
+    trust_config: Annotated[bool, typer.Option(
+        "--trust-config", help="Build a checkpoint's model even when its config asks for more "
+        "than the limits (over 200M parameters, pretrained weights from a folder): only for a "
+        "checkpoint you trust.")] = False,
 ) -> None:
     """Serve the workbench web app: edit a scene's agents, rerun the latent rollout and compare
     planner setups side by side; Ctrl-C stops."""
     import time
+
+    from workbench.web_server import check_bind, normalize_origin
+
+    # the arguments first, before the slow imports: a mistake is one line, at once
+    if not 1 <= port <= 65535:
+        raise MapleInputError(f"port must be 1..65535, got {port}", field="--port")
+    if threads < 0:
+        raise MapleInputError(f"threads must be >= 0 (0: torch's default), got {threads}",
+                              field="--threads")
+    for name, folder in (("--scenes", scenes), ("--recordings", recordings)):
+        if folder.exists() and not folder.is_dir():
+            raise MapleInputError("is a file, not a folder", source=folder, field=name)
+    for o in allow_origin or []:
+        normalize_origin(o)
+    check_bind(host)  # viser would hang on an address it cannot bind
 
     import torch
 
@@ -223,15 +271,13 @@ def serve(
     from workbench.recordings import list_entities
     from workbench.session import default_model, load_checkpoint
 
-    if not 1 <= port <= 65535:
-        raise MapleInputError(f"port must be 1..65535, got {port}", field="--port")
     if threads > 0:
         torch.set_num_threads(threads)
     if recording is not None:
         list_entities(recording)  # a clear error for a missing or corrupted file
     models = {}
     for path in checkpoint or []:
-        lm = load_checkpoint(path)
+        lm = load_checkpoint(path, trust_config=trust_config)
         name, n = lm.name, 2
         while name in models:
             name, n = f"{lm.name}-{n}", n + 1
@@ -245,9 +291,13 @@ def serve(
     if not is_loopback(host):
         typer.echo(f"warning: binding {host}: the workbench is reachable from other machines",
                    err=True)
+    if allow_any_origin:
+        typer.echo("warning: --allow-any-origin: any web page open in the browser can drive "
+                   "the workbench", err=True)
     try:
         wb = WorkbenchApp(models, scenes_dir=scenes, recordings_dir=recordings,
-                          recording=recording, scene=first, host=host, port=port)
+                          recording=recording, scene=first, host=host, port=port,
+                          allow_origins=allow_origin or (), allow_any_origin=allow_any_origin)
     except OSError as err:
         raise MapleInputError(f"cannot serve on {host}:{port}: {err.strerror or err}",
                               field="--port") from None

@@ -49,8 +49,10 @@ def _css(rgb: tuple[int, int, int]) -> str:
 
 class GuiPanels:
     """The widgets of one tab's side panel (a mixin: ``self`` is a
-    :class:`workbench.app.ClientView`, which has ``app``, ``client``, ``guarded`` and the
-    actions the buttons call)."""
+    :class:`workbench.app.ClientView`, which has ``app``, ``client``, ``guarded``, ``queued``
+    and the actions the buttons call). Buttons that change the state or do heavy work go
+    through the tab's :class:`~workbench.action_queue.ActionQueue` (``queued``: one at a time,
+    bursts coalesced by key); the step slider, the agent picker and the gizmo stay direct."""
 
     app: Any
     client: viser.ClientHandle
@@ -78,13 +80,13 @@ class GuiPanels:
             self.scene_md = gui.add_markdown("")
             self.scene_file = gui.add_dropdown(
                 "Scene file", ["(none)", *list_files(self.app.scenes_dir, SCENE_SUFFIXES)])
-            gui.add_button("Load scene").on_click(self.guarded(self.load_file))
+            gui.add_button("Load scene").on_click(self.queued(self.load_file, "scene"))
             self.gen_type = gui.add_dropdown("Scenario type", list_scenario_types(),
                                              initial_value=DEFAULT_SCENE[0])
             self.gen_seed = gui.add_number("Seed", 0, min=0, step=1)
-            gui.add_button("Generate").on_click(self.guarded(self.generate))
+            gui.add_button("Generate").on_click(self.queued(self.generate, "scene"))
             self.window = gui.add_slider("Window start", 0, 1, 1, 0)
-            self.window.on_update(self.guarded(self._window_changed))
+            self.window.on_update(self.queued(self._window_changed, "window"))
             self.step_slider = gui.add_slider("Rollout step", 0, 1, 1, 0)
             self.step_slider.on_update(self.guarded(self.draw_frame))
             self.play = gui.add_checkbox("Play", False)
@@ -102,17 +104,17 @@ class GuiPanels:
             self.f_role = gui.add_dropdown("role", [r.name for r in Role])
             self.f_behavior = gui.add_dropdown("behavior", [b.name for b in Behavior])
             self.f_planner = gui.add_dropdown("planner", ["by behavior"])
-            gui.add_button("Apply edits").on_click(self.guarded(self.apply_fields))
-            gui.add_button("Delete agent", color="red").on_click(self.guarded(self.delete))
+            gui.add_button("Apply edits").on_click(self.queued(self.apply_fields, "fields"))
+            gui.add_button("Delete agent", color="red").on_click(self.queued(self.delete))
             with gui.add_folder("Add an agent", expand_by_default=False):
                 self.add_lane = gui.add_number("lane id", 0, step=1)
                 self.add_arc = gui.add_number("arc length (m)", 0.0, min=0.0, step=1.0)
                 self.add_speed = gui.add_number("speed (m/s) ", 5.0, step=0.5)
-                gui.add_button("Add on lane").on_click(self.guarded(self.add_agent))
-            gui.add_button("Undo").on_click(self.guarded(self.undo))
-            gui.add_button("Reset to original").on_click(self.guarded(self.reset))
+                gui.add_button("Add on lane").on_click(self.queued(self.add_agent))
+            gui.add_button("Undo").on_click(self.queued(self.undo))
+            gui.add_button("Reset to original").on_click(self.queued(self.reset, "reset"))
             self.save_name = gui.add_text("Save as", "edited.json")
-            gui.add_button("Save scene JSON").on_click(self.guarded(self.save))
+            gui.add_button("Save scene JSON").on_click(self.queued(self.save, "save"))
         self.compare_tab = tabs.add_tab("Compare")
         with self.compare_tab:
             self.n_setups = gui.add_slider("Setups", 1, MAX_SETUPS, 1, 2)
@@ -135,7 +137,7 @@ class GuiPanels:
                          "background": gui.add_dropdown("background", list(BACKGROUND_CHOICES),
                                                         initial_value=s.background)}
                 self.setup_fields.append(f)
-            gui.add_button("Apply setups").on_click(self.guarded(self.apply_setups))
+            gui.add_button("Apply setups").on_click(self.queued(self.apply_setups, "setups"))
             self.n_setups.on_update(lambda _e: self._show_setups())
             self._show_setups()
             self.table_md = gui.add_markdown("")
@@ -145,13 +147,15 @@ class GuiPanels:
             if self.app.recording is not None:
                 recs = [str(self.app.recording), *recs]
             self.rec_file = gui.add_dropdown("Recording", recs or ["(none)"])
-            gui.add_button("Open recording").on_click(self.guarded(self.open_recording))
+            gui.add_button("Open recording").on_click(self.queued(self.open_recording,
+                                                                     "recording"))
             self.rec_trace = gui.add_dropdown("Trace", ["(none)"])
-            self.rec_trace.on_update(self.guarded(self._replay_trace))
-            gui.add_button("Back to live scene").on_click(self.guarded(self.leave_replay))
+            self.rec_trace.on_update(self.queued(self._replay_trace, "replay"))
+            gui.add_button("Back to live scene").on_click(self.queued(self.leave_replay, "live"))
             self.rec_md = gui.add_markdown("")
             self.export_name = gui.add_text("Export as", "comparison.rrd")
-            gui.add_button("Export comparison (.rrd)").on_click(self.guarded(self.export))
+            gui.add_button("Export comparison (.rrd)").on_click(self.queued(self.export,
+                                                                             "export"))
 
     def _show_setups(self) -> None:
         for i, f in enumerate(self.setup_fields):

@@ -5,7 +5,8 @@
 :class:`TraceData` per logged trace (per-rollout-step arrays of every group member) and the
 loss / metric series. A file without footer (the writer was killed) is read by a whole-file
 scan; one whose last message was cut off mid-write is read up to its last complete message.
-:func:`list_entities` lists the entity paths; :func:`read_sim_recording` reads the routes of a
+:func:`list_entities` lists the entity paths; :func:`check_complete` refuses a file cut off
+inside a message; :func:`read_sim_recording` reads the routes of a
 :class:`~workbench.rerun_log.SimLogger` (closed-loop simulator) recording. Bad files raise
 :class:`~maple.errors.MapleInputError` naming the file.
 """
@@ -134,6 +135,55 @@ def _complete_prefix(path: Path) -> int | None:
             break
         off += 16 + length
     return off
+
+
+FOOTER_MAGIC = b"RRF2FOOT"
+_TRAILER = 32  # after the end message: footer offset, length, checksum, magic, version
+
+
+def check_complete(path: str | Path) -> None:
+    """Raises :class:`MapleInputError` unless ``path`` is a whole ``.rrd`` stream: every
+    message complete, and where the end-of-stream message is present, the footer after it.
+    A writer killed between messages leaves a file without end message that passes (it holds
+    every message it wrote); a file cut inside a message or its footer (a copy cut short, a
+    disk that filled up) does not. Reads only the message headers."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        with path.open("rb") as f:
+            head = f.read(12)
+            if len(head) < 12 or head[:4] != b"RRF2":
+                raise MapleInputError("not a Rerun recording (no RRF2 header)", source=path)
+            off = 12
+            while off < size:
+                f.seek(off)
+                hdr = f.read(16)
+                if len(hdr) < 16:
+                    break
+                kind, length = struct.unpack("<QQ", hdr)
+                end = off + 16 + length
+                if end > size:
+                    break
+                if kind == 0:  # end of stream: the footer follows
+                    f.seek(end)
+                    tail = f.read(_TRAILER)
+                    if len(tail) == _TRAILER and tail[-12:-4] == FOOTER_MAGIC:
+                        off = end + _TRAILER
+                        if off < size:  # a second stream appended
+                            f.seek(off)
+                            if f.read(4) != b"RRF2":
+                                break
+                            off += 12
+                        continue
+                    break
+                off = end
+            else:
+                return
+    except OSError as err:
+        raise MapleInputError(f"cannot read it: {err.strerror or err}", source=path) from None
+    raise MapleInputError(f"truncated: the recording is cut off at byte {size} inside the "
+                          f"message at byte {off} (an incomplete copy or a full disk?)",
+                          source=path)
 
 
 def _chunks(path: Path, store: str = "recording") -> tuple[Any, list]:

@@ -9,7 +9,6 @@ redraws are not sent; leaving the replay requests one.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +20,7 @@ from workbench.edits import safe_path
 from workbench.panels import list_files
 from workbench.rerun_log import BOX_HEIGHT, ROLE_COLORS
 from workbench.scene_draw import MAP_STYLE
+from workbench.tempfiles import new_temp, replace_temp, write_error
 
 MAP_COLORS = {kind: rgb for kind, (rgb, _width) in MAP_STYLE.items()}
 
@@ -76,22 +76,31 @@ class RecordingActions:
         self._changed(camera=True)
 
     def export(self) -> None:
+        """Write the current comparison to the recordings folder (through a new temporary
+        file beside it, :mod:`workbench.tempfiles`) and send the browser a copy."""
         from workbench.rerun_log import RolloutLogger
 
         path = safe_path(self.export_name.value, self.app.recordings_dir, (".rrd",))
+        if path.is_dir():
+            raise MapleInputError(f"{path.name!r} is a folder", field="export as")
         traces = self.session.run()
-        tmp = path.with_name(path.name + ".partial.rrd")
+        tmp = None
         try:
+            tmp = new_temp(path)
             with RolloutLogger(tmp) as rl:
                 rl.log_map(self.session.scene)
                 for name, tr in traces.items():
                     rl.log_trace(tr, train_step=0, prefix=_prefix(name))
-            os.replace(tmp, path)
+            data = tmp.read_bytes()
+            replace_temp(tmp, path)
+        except OSError as err:
+            raise write_error(err, path, "export as") from None
         finally:
-            tmp.unlink(missing_ok=True)
+            if tmp is not None:
+                tmp.unlink(missing_ok=True)
         self.rec_file.options = [*([str(self.app.recording)] if self.app.recording else []),
                                  *list_files(self.app.recordings_dir, (".rrd",))]
-        self.client.send_file_download(path.name, path.read_bytes(), save_immediately=True)
+        self.client.send_file_download(path.name, data, save_immediately=True)
         self.info(f"exported `{path.name}` to the recordings folder")
 
     def draw_replay(self) -> None:

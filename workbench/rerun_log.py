@@ -274,8 +274,13 @@ class RolloutLogger:
                  ttc_clip: float = 3.0, scene_spacing: float = 400.0):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.stream = rr.RecordingStream(application_id, recording_id=recording_id)
-        self.stream.save(self.path, default_blueprint=default_blueprint() if blueprint else None)
+        self.stream: rr.RecordingStream | None = rr.RecordingStream(
+            application_id, recording_id=recording_id)
+        self._recording_id = str(self.stream.get_recording_id())
+        if blueprint:
+            _save_with_blueprint(self.stream, self.path, default_blueprint())
+        else:
+            self.stream.save(self.path)
         self.ttc_clip = float(ttc_clip)
         self.scene_spacing = float(scene_spacing)
         self._scenes: dict[str, np.ndarray] = {}
@@ -286,7 +291,7 @@ class RolloutLogger:
 
     @property
     def recording_id(self) -> str:
-        return str(self.stream.get_recording_id())
+        return self._recording_id
 
     # -- bookkeeping --------------------------------------------------------------------
 
@@ -540,15 +545,59 @@ class RolloutLogger:
         self.stream.flush()
 
     def close(self) -> None:
-        """Flush and close the file (writes the footer)."""
-        self.stream.flush()
-        self.stream.disconnect()
+        """Flush and close the file (writes the footer), then release the stream: a
+        :class:`rerun.RecordingStream` keeps its native threads (batcher, file sink) until the
+        SDK's sweep of orphaned recordings drops it, which only ``rr.init`` and this call run
+        (``del`` alone leaves them: a long-lived server leaked threads per export). Closing
+        twice does nothing."""
+        stream, self.stream = self.stream, None
+        if stream is None:
+            return
+        try:
+            stream.flush()
+            stream.disconnect()
+        finally:
+            del stream
+            rr.bindings.flush_and_cleanup_orphaned_recordings()
 
     def __enter__(self) -> RolloutLogger:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _save_with_blueprint(stream: rr.RecordingStream, path: Path, blueprint: rrb.Blueprint
+                         ) -> None:
+    """``stream.save(path, default_blueprint=blueprint)``, releasing the blueprint's stream.
+
+    rerun-sdk 0.41's ``save`` builds the blueprint in a stream of its own
+    (``rerun.blueprint.api.create_in_memory_blueprint``) that it never disconnects: its two
+    native threads outlive the file (two leaked threads per recording written, which a
+    long-running server exporting recordings piles up). This is the same code with the
+    blueprint stream disconnected once its messages are in the file; the orphan sweep in
+    :meth:`RolloutLogger.close` then frees it. Falls back to the public call where these
+    internals moved (the pin in pyproject keeps them)."""
+    from rerun import bindings
+    from rerun.recording_stream import RecordingStream
+
+    try:
+        native = bindings.new_blueprint(application_id=stream.get_application_id(),
+                                        make_default=False, make_thread_default=False,
+                                        default_enabled=True)
+        bp = RecordingStream._from_native(native)
+        log_to = blueprint.to_blueprint()._log_to_stream
+    except AttributeError:  # pragma: no cover - another rerun-sdk minor
+        stream.save(path, default_blueprint=blueprint)
+        return
+    try:
+        bp.set_time("blueprint", sequence=0)
+        log_to(bp)
+        memory = bp.memory_recording()
+        bindings.save(path=str(path), default_blueprint=memory.storage,
+                      recording=stream.to_native(), write_footer=True)
+    finally:
+        bp.disconnect()
 
 
 @dataclass(frozen=True)

@@ -76,11 +76,13 @@ def default_model(seed: int = 0) -> LoadedModel:
                        "untrained (random weights)")
 
 
-def load_checkpoint(path: str | Path, name: str | None = None) -> LoadedModel:
-    """A trained model from a run's checkpoint (``model.json`` or its run folder)."""
+def load_checkpoint(path: str | Path, name: str | None = None, *,
+                    trust_config: bool = False) -> LoadedModel:
+    """A trained model from a run's checkpoint (``model.json`` or its run folder);
+    ``trust_config``: see :func:`maple.train.trainer.load_model`."""
     from maple.train.trainer import load_model
 
-    model, cfg = load_model(path)
+    model, cfg = load_model(path, trust_config=trust_config)
     return LoadedModel(name or Path(path).parent.name or str(path), model.eval(), cfg.sample,
                        True, str(path))
 

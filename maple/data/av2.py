@@ -54,6 +54,7 @@ import pyarrow.parquet as pq
 
 from maple.data import route as rt
 from maple.errors import SceneFormatError
+from maple.scene.bounds import check_count
 from maple.scene.fields import FILE_NOT_FOUND, FieldReader, read_json
 from maple.scene.types import (
     DT,
@@ -231,6 +232,11 @@ def _agents(cols: dict[str, np.ndarray], path: Path, notes: list[str]
         rows_of.append(np.flatnonzero(row_track == k))
 
     A = len(ids)
+    try:  # counts first (maple.limits): no (A, S, 5) array beyond them
+        check_count("track_id", A, "max_agents")
+        check_count("tracks x timesteps", A * S, "max_agent_steps")
+    except SceneFormatError as err:
+        raise err.with_source(path) from None
     states = np.zeros((A, S, 5))
     valid = np.zeros((A, S), bool)
     for a, rows in enumerate(rows_of):

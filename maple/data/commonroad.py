@@ -530,8 +530,8 @@ def write_solution(scene: Scene, states: np.ndarray, steer: np.ndarray, out_dir:
                        trajectory=Trajectory(initial_time_step=t0, state_list=ks))])
     writer = CommonRoadSolutionWriter(sol)
     name = f"solution_KS2:JB1:{scene.meta.scene_id}:2020a.xml"
-    tmp = f".{name}.tmp"
     with _quiet():
-        writer.write_to_file(output_path=str(out_dir), filename=tmp, overwrite=True)
-    (out_dir / tmp).replace(out_dir / name)
-    return out_dir / name
+        text = writer.dump(True)  # what write_to_file(pretty=True) writes
+    from maple.fileio import atomic_write_text
+
+    return atomic_write_text(out_dir / name, text)

@@ -53,6 +53,8 @@ from typing import Any
 import numpy as np
 
 from maple.data import route as rt
+from maple.errors import SceneFormatError
+from maple.scene.bounds import check_count, check_steps
 from maple.scene.fields import FieldReader, read_json
 from maple.scene.types import (
     DT,
@@ -114,6 +116,12 @@ def load_womd(path: str | Path) -> Scene:
     S = len(r.list(r.key(first, "position", "objects[0]"), "objects[0].position"))
     if S < 1:
         raise r.fail("objects[0].position", "no time steps")
+    try:  # counts first (maple.limits): nothing of size objects x steps is built beyond them
+        check_steps(S)
+        check_count("objects", len(objects), "max_agents")
+        check_count("objects x steps", len(objects) * S, "max_agent_steps")
+    except SceneFormatError as err:
+        raise err.with_source(path) from None
     notes: list[str] = []
     agents, ego_index = _agents(objects, sdc, S, r, notes)
     scene_map = _map(d, r, S)

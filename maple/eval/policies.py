@@ -165,11 +165,13 @@ class MaplePolicy:
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, *, device: str | torch.device = "cpu",
-                        ego_mode: EgoMode = "command") -> MaplePolicy:
-        """A policy from a checkpoint (``model.json`` of a run or any stage checkpoint)."""
+                        ego_mode: EgoMode = "command", trust_config: bool = False
+                        ) -> MaplePolicy:
+        """A policy from a checkpoint (``model.json`` of a run, any stage checkpoint or a run
+        folder); ``trust_config``: see :func:`maple.train.trainer.load_model`."""
         from maple.train.trainer import load_model
 
-        model, cfg = load_model(path, device=device)
+        model, cfg = load_model(path, device=device, trust_config=trust_config)
         return cls(model, cfg.sample, ego_mode=ego_mode)
 
     @property

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
-import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -24,6 +23,7 @@ from maple.errors import MapleInputError
 from maple.eval import metrics as M
 from maple.eval.sim import ConstantVelocityPolicy, ExpertPolicy, SimResult, run_route
 from maple.eval.suites import Route
+from maple.fileio import atomic_write_text
 from maple.geometry.planar import to_frame
 from maple.scene.types import DT, Scene
 
@@ -53,6 +53,8 @@ class PolicySpec:
     ego_mode: str = "command"
     """The MAPLE ego planner's mode: from the navigation ``command`` or the (RL-trained)
     mode ``scorer``."""
+    trust_config: bool = False
+    """Build the checkpoint's model whatever its config asks for (``--trust-config``)."""
 
     def check(self) -> PolicySpec:
         if self.kind not in POLICIES:
@@ -78,7 +80,8 @@ class PolicySpec:
             return ConstantVelocityPolicy()
         from maple.eval.policies import MaplePolicy
 
-        return MaplePolicy.from_checkpoint(self.checkpoint, ego_mode=self.ego_mode)
+        return MaplePolicy.from_checkpoint(self.checkpoint, ego_mode=self.ego_mode,
+                                           trust_config=self.trust_config)
 
 
 @dataclass
@@ -236,9 +239,7 @@ def write_report(out_dir: Path, name: str, spec: PolicySpec, suite: str,
     paths = (out_dir / "results.json", out_dir / "table.md")
     for path, text in zip(paths, (json.dumps(doc, indent=1, default=_json_default),
                                   table + "\n"), strict=True):
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+        atomic_write_text(path, text)
     return paths[0], paths[1], table
 
 

@@ -14,8 +14,11 @@ Two pieces:
 from __future__ import annotations
 
 import gzip
+import io
 import json
 import math
+import os
+import stat
 import zlib
 from enum import Enum
 from pathlib import Path
@@ -24,6 +27,8 @@ from typing import Any, TypeVar
 import numpy as np
 
 from maple.errors import SceneFormatError
+from maple.limits import current as current_limits
+from maple.limits import how_to_raise
 
 GZIP_MAGIC = b"\x1f\x8b"
 FILE_NOT_FOUND = "file not found"
@@ -62,17 +67,55 @@ def parse_json(raw: bytes | str, source: str | Path = "<string>", *,
         raise SceneFormatError("not valid JSON (nested too deeply)", source=source) from None
 
 
-def read_bytes(path: str | Path) -> bytes:
-    """The bytes of ``path``; :class:`SceneFormatError` naming it when it cannot be read."""
+def _too_big(path: Path, what: str, cap: int) -> SceneFormatError:
+    return SceneFormatError(f"{what} more than the limit of {cap / 2**20:g} MiB "
+                            f"({how_to_raise('max_decompressed_mb')})", source=path)
+
+
+def read_bytes(path: str | Path, max_bytes: int | None = None) -> bytes:
+    """The bytes of ``path``; :class:`SceneFormatError` naming it when it cannot be read or
+    holds more than ``max_bytes`` (read no further than that)."""
     path = Path(path)
     try:
-        return path.read_bytes()
+        with open(path, "rb") as fh:
+            if max_bytes is None:
+                return fh.read()
+            if stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
+                if os.fstat(fh.fileno()).st_size > max_bytes:
+                    raise _too_big(path, "file holds", max_bytes)
+                raw = fh.read()
+            else:  # a device or pipe: read in chunks, no further than the limit
+                chunks, total = [], 0
+                while total <= max_bytes and (chunk := fh.read(1 << 20)):
+                    chunks.append(chunk)
+                    total += len(chunk)
+                raw = b"".join(chunks)
     except FileNotFoundError:
         raise SceneFormatError(FILE_NOT_FOUND, source=path) from None
     except IsADirectoryError:
         raise SceneFormatError("is a directory, expected a JSON file", source=path) from None
     except OSError as err:
         raise SceneFormatError(f"cannot read ({err.strerror})", source=path) from None
+    if len(raw) > max_bytes:
+        raise _too_big(path, "file holds", max_bytes)
+    return raw
+
+
+def gunzip(raw: bytes, path: str | Path, max_bytes: int) -> bytes:
+    """``raw`` gzip data decompressed in chunks, stopping as soon as it exceeds ``max_bytes``
+    (a gzip bomb costs no more memory than the limit)."""
+    path = Path(path)
+    chunks, total = [], 0
+    try:
+        with gzip.GzipFile(fileobj=io.BytesIO(raw)) as gz:
+            while chunk := gz.read(1 << 20):
+                total += len(chunk)
+                if total > max_bytes:
+                    raise _too_big(path, "gzip data decompresses to", max_bytes)
+                chunks.append(chunk)
+    except (OSError, EOFError, zlib.error) as err:
+        raise SceneFormatError(f"corrupt or truncated gzip data ({err})", source=path) from None
+    return b"".join(chunks)
 
 
 def read_json(path: str | Path, *, allow_gzip: bool = True, allow_nan: bool = False) -> Any:
@@ -80,16 +123,15 @@ def read_json(path: str | Path, *, allow_gzip: bool = True, allow_nan: bool = Fa
 
     With ``allow_gzip``, gzip data (recognised by its magic bytes) is decompressed first, and
     a name ending in ``.gz`` must hold gzip data. Without it the bytes are parsed as they are.
+    The text (after decompression) may hold at most ``max_decompressed_mb`` of
+    :mod:`maple.limits`.
     """
     path = Path(path)
-    raw = read_bytes(path)
+    cap = current_limits().max_decompressed_bytes
+    raw = read_bytes(path, cap)
     if allow_gzip:
         if raw[:2] == GZIP_MAGIC:
-            try:
-                raw = gzip.decompress(raw)
-            except (OSError, EOFError, zlib.error) as err:
-                raise SceneFormatError(f"corrupt or truncated gzip data ({err})",
-                                       source=path) from None
+            raw = gunzip(raw, path, cap)
         elif path.name.endswith(".gz"):
             raise SceneFormatError("not gzip data", source=path)
     return parse_json(raw, path, allow_nan=allow_nan)

@@ -8,6 +8,7 @@ Public API::
                    reject_unsafe=True) -> Scene
     generate_scene_report(scenario_type, seed, **same) -> (Scene, report dict)
     scene_plan(types, n, seed) -> list[(scenario_type, seed)]   # scene i of a batch
+    iter_scene_plan(types, n, seed) -> Iterator[(scenario_type, seed)]  # the same, streamed
     generate_scenes(types, n, seed, *, duration_s=15.0, workers=1) -> Iterator[Scene]
     generate_batch(plan, *, duration_s=15.0, randomize_pose=True, reject_unsafe=True)
         -> list[(Scene, report dict)]                # the scenes of a plan, stepped together
@@ -36,8 +37,10 @@ it is generated alone or in a batch (``tests/scene/test_reference.py``).
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import hashlib
+import itertools
 import multiprocessing as mp
 from collections.abc import Iterator
 
@@ -202,16 +205,24 @@ def generate_scene(scenario_type: str, seed: int, *, duration_s: float = DEFAULT
 def scene_plan(types: list[str] | None, n: int, seed: int) -> list[tuple[str, int]]:
     """The ``(scenario_type, seed)`` of scene ``i`` of a batch of ``n``, round-robin over
     ``types`` (None: all); scene i's seed is a stable hash of ``(seed, i)``."""
+    return list(iter_scene_plan(types, n, seed))
+
+
+def iter_scene_plan(types: list[str] | None, n: int, seed: int) -> Iterator[tuple[str, int]]:
+    """:func:`scene_plan` one entry at a time (a plan of 10^8 scenes costs no memory); the
+    types are checked at the call, not at the first entry."""
     types = list_scenario_types() if types is None else list(types)
     for t in types:
         _check_type(t, "types")
     if not types:
         raise MapleInputError("no scenario types given", field="types")
-    out = []
-    for i in range(int(n)):
-        h = hashlib.blake2b(f"{int(seed)}/{i}".encode(), digest_size=4)
-        out.append((types[i % len(types)], int.from_bytes(h.digest(), "little")))
-    return out
+    return _plan_entries(types, int(n), int(seed))
+
+
+def _plan_entries(types: list[str], n: int, seed: int) -> Iterator[tuple[str, int]]:
+    for i in range(n):
+        h = hashlib.blake2b(f"{seed}/{i}".encode(), digest_size=4)
+        yield types[i % len(types)], int.from_bytes(h.digest(), "little")
 
 
 def _generate_chunk(args: tuple) -> list:
@@ -228,24 +239,33 @@ def generate_scenes(types: list[str] | None, n: int, seed: int, *,
 
     Each chunk of ``CHUNK`` scenes is generated together (:func:`generate_batch`);
     ``workers`` > 1 generates the chunks in a pool of spawned processes. The scenes are the
-    same whatever the number of workers.
+    same whatever the number of workers. The plan is streamed: memory does not grow with
+    ``n`` (at most ``2 * workers`` chunks are in flight).
     """
-    plan = scene_plan(types, n, seed)
+    plan = iter_scene_plan(types, n, seed)
     _check_duration(duration_s)
-    return _iter_scenes(plan, duration_s, int(workers), reject_unsafe, with_report)
+    return _iter_scenes(plan, int(n), duration_s, int(workers), reject_unsafe, with_report)
 
 
-def _iter_scenes(plan: list[tuple[str, int]], duration_s: float, workers: int,
+def _iter_scenes(plan: Iterator[tuple[str, int]], n: int, duration_s: float, workers: int,
                  reject_unsafe: bool, with_report: bool) -> Iterator:
-    jobs = [(plan[i:i + CHUNK], duration_s, reject_unsafe, with_report)
-            for i in range(0, len(plan), CHUNK)]
-    if workers <= 1 or len(jobs) <= 1:
-        for job in jobs:
+    def jobs() -> Iterator[tuple]:
+        while chunk := list(itertools.islice(plan, CHUNK)):
+            yield chunk, duration_s, reject_unsafe, with_report
+
+    n_jobs = -(-n // CHUNK)
+    if workers <= 1 or n_jobs <= 1:
+        for job in jobs():
             yield from _generate_chunk(job)
         return
-    with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
-        for part in pool.imap(_generate_chunk, jobs):
-            yield from part
+    with mp.get_context("spawn").Pool(min(workers, n_jobs)) as pool:
+        pending: collections.deque = collections.deque()
+        for job in jobs():
+            pending.append(pool.apply_async(_generate_chunk, (job,)))
+            if len(pending) >= 2 * workers:
+                yield from pending.popleft().get()
+        while pending:
+            yield from pending.popleft().get()
 
 
 # -------------------------------------------------------------------------------------------

@@ -23,21 +23,24 @@ File layout (``schema = "maple.scene"``, ``version = 1``)::
 Enums are stored by name (``"car"``, ``"red"``, ``"lanefollow"``); per-step agent values are
 column lists of length S; ``valid`` is a list of 0/1. A path ending in ``.gz`` is gzip-compressed.
 Loading checks everything and raises :class:`~maple.errors.SceneFormatError` naming the file
-and the field; saving writes a temporary file and renames it.
+and the field; saving writes a temporary file and renames it. The bounds of
+:mod:`maple.limits` hold at load: the file's size after decompression, then the step and agent
+counts (before any array is built), then every physical value (:mod:`maple.scene.bounds`).
 """
 
 from __future__ import annotations
 
 import gzip
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from maple import fileio
 from maple.errors import SceneFormatError
+from maple.limits import current as current_limits
+from maple.scene.bounds import check_count, check_dt, check_steps
 from maple.scene.fields import FieldReader, parse_json, read_json
 from maple.scene.types import (
     Ability,
@@ -182,17 +185,8 @@ def save_scene(scene: Scene, path: str | Path) -> Path:
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Replace ``path`` with ``data`` atomically (:func:`maple.fileio.atomic_write_bytes`)."""
+    fileio.atomic_write_bytes(path, data)
 
 
 # --------------------------------------------------------------------------------------------
@@ -227,9 +221,14 @@ def scene_from_dict(d: Any) -> Scene:
                for k, v in enumerate(r.list(r.key(md, "notes", "meta", []), "meta.notes"))],
     )
 
+    lim = current_limits()
+    check_dt(meta.dt, lim)
     S = r.int(r.key(d, "num_steps", ""), "num_steps")
-    if S < 1 or S > 1_000_000:
-        raise r.fail("num_steps", f"must be between 1 and 1e6, got {S}")
+    check_steps(S, lim)
+    # counts first: nothing of size agents x steps is built for a scene beyond the limits
+    agents_l = r.list(r.key(d, "agents", ""), "agents")
+    check_count("agents", len(agents_l), "max_agents", lim)
+    check_count("agents x num_steps", len(agents_l) * S, "max_agent_steps", lim)
 
     mp = r.obj(r.key(d, "map", ""), "map")
     lanes = []
@@ -295,7 +294,6 @@ def scene_from_dict(d: Any) -> Scene:
         stop_signs=signs,
     )
 
-    agents_l = r.list(r.key(d, "agents", ""), "agents")
     A = len(agents_l)
     ids, types, length, width, beh, role, planner = [], [], [], [], [], [], []
     states = np.zeros((A, S, 5))

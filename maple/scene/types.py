@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from maple.errors import SceneFormatError
+from maple.scene.bounds import check_scene_bounds
 
 DT = 0.1  # seconds per step (10 Hz)
 STEPS_PER_SECOND = 10
@@ -519,3 +520,4 @@ def validate_scene(scene: Scene) -> None:
         for j in g.lane_ids:
             if j not in known:
                 _fail("goal.lane_ids", f"refers to unknown lane id {j}")
+    check_scene_bounds(scene)  # finite but absurd values (maple.limits)

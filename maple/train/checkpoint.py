@@ -1,23 +1,48 @@
 """Checkpoints as a safetensors file of tensors plus a JSON file of everything else (no pickle).
 
-A checkpoint with stem ``S`` is two files:
+A checkpoint with stem ``S`` (e.g. ``runs/x/sft/step_00000500``) is two files in one folder:
 
-``S.safetensors``
+``S.<h>.safetensors`` (``<h>``: the first 12 hex digits of the checkpoint's sha256)
     ``model/<name>`` the model's tensors (a DDP ``module.`` prefix stripped),
     ``optim/<param index>/<name>`` the optimizer's per-parameter state tensors,
     ``optim_group/<group index>/<key>`` tensor-valued group hyper-parameters (rare),
     ``rng/torch`` the torch CPU generator state (uint8), ``rng/cuda/<device>`` CUDA states.
 ``S.json``
-    ``{"format": "maple.checkpoint", "version": 1, "weights": "S.safetensors",
-    "sha256": <hash of the safetensors file>, "meta": {stage, step, config, ...},
+    ``{"format": "maple.checkpoint", "version": 2, "weights": "S.<h>.safetensors",
+    "sha256": <hash>, "meta": {stage, step, config, ...},
     "optimizer": {"param_groups": [...], "state": {index: {name: number}}} or null,
     "rng": {"numpy": [...], "python": [...]}}``
 
-Both are written to temporary files in the same folder and fsync'd; then the safetensors file
-is renamed into place and the JSON last, so a checkpoint exists (has its JSON) only once both
-files are complete. A failure while writing leaves an older checkpoint of the same stem intact.
-Loading verifies the hash; every problem raises :class:`~maple.errors.MapleInputError` naming
-the file. Training loops name checkpoints ``step_<8 digits>`` (:func:`checkpoint_stem`).
+The hash (version 2) is the sha256 of the tensor file's bytes followed by the canonical JSON
+(sorted keys, no spaces) of ``{"meta", "optimizer", "rng"}``: the run config the model is
+built from is covered as well as the tensors.
+
+Writing (one commit point). The tensor file goes to a new temporary file, is fsync'd and
+renamed to its content-derived name, which no earlier checkpoint of the stem uses; then the JSON
+goes to a temporary file and is renamed over ``S.json``, the single step that switches the
+checkpoint from the old pair to the new one; only after that is the previous tensor file
+removed. What a crash leaves behind:
+
+- before the JSON's rename: the previous checkpoint intact (its JSON still names its own
+  tensor file), plus a temporary file and perhaps the new, unreferenced tensor file;
+- after it: the new checkpoint intact, plus perhaps the previous tensor file.
+
+The leftovers are removed by the next save of the stem and by :func:`clean_checkpoint_folder`
+(the training loop calls it when it starts); temporaries follow the rule of
+:mod:`maple.fileio` (the writer's pid is gone, or the file is a day old).
+
+Version 1 (written before issue 13) still loads: its tensor file is ``S.safetensors`` and its
+hash covers the tensor file only. Saving always writes version 2 and removes a version-1
+tensor file of the same stem once the new JSON is in place.
+
+Loading is bounded and confined: the JSON is at most :data:`MAX_JSON_BYTES`; ``weights`` must
+be a plain file name (no folder part) of a regular file in the JSON's folder (a symlink is
+followed only when it stays in that folder); the tensor file's size must equal what its
+safetensors header describes, checked before the data is read (:mod:`maple.train.tensorfile`).
+The hash is verified; every problem raises :class:`~maple.errors.MapleInputError` naming the
+file. Building a model from a checkpoint's config is bounded separately
+(:mod:`maple.train.trust`). Training loops name checkpoints ``step_<8 digits>``
+(:func:`checkpoint_stem`).
 """
 
 from __future__ import annotations
@@ -25,10 +50,11 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import logging
 import os
 import random
 import re
-import tempfile
+import stat
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,12 +67,22 @@ import torch
 from torch import Tensor, nn
 
 from maple.errors import MapleInputError
+from maple.fileio import atomic_write_bytes, clean_stale_temporaries, fsync_dir, write_temp
+from maple.train.tensorfile import read_tensor_file
+
+logger = logging.getLogger(__name__)
 
 FORMAT = "maple.checkpoint"
-FORMAT_VERSION = 1
-SUPPORTED_VERSIONS = (1,)
+FORMAT_VERSION = 2
+SUPPORTED_VERSIONS = (1, 2)
 STEP_PATTERN = re.compile(r"^step_(\d+)$")
 MAX_LISTED = 20  # names listed per kind in a state mismatch message
+MAX_JSON_BYTES = 64 * 2**20
+"""A checkpoint's JSON file is at most this large (its tensors are in the other file)."""
+ORPHAN_AGE_S = 60.0
+"""An unreferenced tensor file of a stem is removed once it is this many seconds old."""
+_WEIGHTS_NAME = re.compile(r"^[A-Za-z0-9_\-][A-Za-z0-9_.\-]*\.safetensors$")
+_HASHED_NAME = re.compile(r"^(?P<stem>.+)\.[0-9a-f]{12}\.safetensors$")
 
 
 @dataclass
@@ -66,8 +102,9 @@ class Checkpoint:
 
     @property
     def step(self) -> int:
-        """``meta["step"]`` (0 when absent)."""
-        return int(self.meta.get("step", 0))
+        """``meta["step"]`` (0 when absent or not a number)."""
+        step = self.meta.get("step", 0)
+        return step if isinstance(step, int) and not isinstance(step, bool) else 0
 
 
 # ----------------------------------------------------------------------------- naming
@@ -79,30 +116,92 @@ def checkpoint_stem(folder: str | Path, step: int) -> Path:
 
 
 def _stem_of(path: str | Path) -> Path:
+    """The stem of a checkpoint given its stem, its JSON or either tensor file name."""
     path = Path(path)
+    m = _HASHED_NAME.match(path.name)
+    if m:
+        return path.with_name(m.group("stem"))
     if path.suffix in (".json", ".safetensors"):
         return path.with_suffix("")
     return path
 
 
-def list_checkpoints(folder: str | Path) -> list[Path]:
-    """The JSON files of the ``step_*`` checkpoints in ``folder`` with both files present,
-    oldest (lowest step) first."""
-    folder = Path(folder)
-    if not folder.is_dir():
+def _weights_files(stem: Path) -> list[Path]:
+    """The tensor files of ``stem`` present in its folder (either version's name)."""
+    try:
+        names = os.listdir(stem.parent)
+    except OSError:
         return []
+    out = []
+    for name in names:
+        m = _HASHED_NAME.match(name)
+        if name == stem.name + ".safetensors" or (m and m.group("stem") == stem.name):
+            out.append(stem.parent / name)
+    return sorted(out)
+
+
+def list_checkpoints(folder: str | Path) -> list[Path]:
+    """The JSON files of the ``step_*`` checkpoints in ``folder`` that have a tensor file
+    beside them, oldest (lowest step) first (not verified: see :func:`load_newest_good`)."""
+    folder = Path(folder)
+    try:
+        names = os.listdir(folder)
+    except OSError:  # missing, or not a folder
+        return []
+    with_weights = set()
+    for name in names:
+        m = _HASHED_NAME.match(name)
+        if m:
+            with_weights.add(m.group("stem"))
+        elif name.endswith(".safetensors"):
+            with_weights.add(name[: -len(".safetensors")])
     found = []
-    for p in folder.glob("step_*.json"):
-        m = STEP_PATTERN.match(p.stem)
-        if m and p.with_suffix(".safetensors").is_file():
-            found.append((int(m.group(1)), p))
+    for name in names:
+        m = STEP_PATTERN.match(name[: -len(".json")]) if name.endswith(".json") else None
+        if m and name[: -len(".json")] in with_weights:
+            found.append((int(m.group(1)), folder / name))
     return [p for _, p in sorted(found)]
 
 
 def latest_checkpoint(folder: str | Path) -> Path | None:
-    """The JSON file of the highest-step checkpoint in ``folder``, or None."""
+    """The JSON file of the highest-step checkpoint in ``folder``, or None (not verified)."""
     found = list_checkpoints(folder)
     return found[-1] if found else None
+
+
+def load_newest_good(folder: str | Path) -> Checkpoint | None:
+    """The newest ``step_*`` checkpoint of ``folder`` that loads and verifies, or None when
+    there is none. Each newer one that fails is reported as a warning naming the problem and
+    the checkpoint used instead."""
+    skipped: list[MapleInputError] = []
+    for path in reversed(list_checkpoints(folder)):
+        try:
+            ckpt = load_checkpoint(path)
+        except MapleInputError as e:
+            skipped.append(e)
+            continue
+        for e in skipped:
+            logger.warning("skipping a damaged checkpoint (%s); using %s instead", e, path)
+        return ckpt
+    for e in skipped:
+        logger.warning("skipping a damaged checkpoint (%s)", e)
+    return None
+
+
+def resolve_checkpoint(path: str | Path) -> Path:
+    """The JSON file of the checkpoint ``path`` names: a stem, its JSON or tensor file, or a
+    folder (its ``model.json``, else its newest good ``step_*`` checkpoint)."""
+    path = Path(path)
+    if path.is_dir():
+        if (path / "model.json").is_file():
+            return path / "model.json"
+        ckpt = load_newest_good(path)
+        if ckpt is None:
+            raise MapleInputError(
+                "no checkpoint (model.json or a good step_*.json) in this folder", source=path
+            )
+        return ckpt.path
+    return _stem_of(path).with_suffix(".json")
 
 
 def keep_last(folder: str | Path, n: int) -> list[Path]:
@@ -113,8 +212,49 @@ def keep_last(folder: str | Path, n: int) -> list[Path]:
     old = list_checkpoints(folder)[:-n]
     for p in old:
         p.unlink(missing_ok=True)
-        p.with_suffix(".safetensors").unlink(missing_ok=True)
+        for w in _weights_files(p.with_suffix("")):
+            w.unlink(missing_ok=True)
     return old
+
+
+def clean_checkpoint_folder(folder: str | Path, *, orphan_age_s: float = ORPHAN_AGE_S
+                            ) -> list[Path]:
+    """Remove what crashed saves left in ``folder``: stale temporary files of checkpoints
+    (the rule of :mod:`maple.fileio`) and tensor files that no checkpoint's JSON references,
+    older than ``orphan_age_s``. Returns the files removed."""
+    import time
+
+    folder = Path(folder)
+    removed = clean_stale_temporaries(folder, "step_", prefix=True)
+    removed += clean_stale_temporaries(folder, "model.", prefix=True)
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return removed
+    now = time.time()
+    for name in names:
+        m = _HASHED_NAME.match(name)
+        if not m:
+            continue
+        stem = folder / m.group("stem")
+        if _referenced_weights(stem.with_suffix(".json")) == name:
+            continue
+        path = folder / name
+        with contextlib.suppress(OSError):
+            if now - path.lstat().st_mtime > orphan_age_s:
+                path.unlink()
+                removed.append(path)
+    return removed
+
+
+def _referenced_weights(json_path: Path) -> str | None:
+    """The ``weights`` name an existing JSON file names (None if absent or unreadable)."""
+    try:
+        record = _read_json(json_path)
+    except MapleInputError:
+        return None
+    name = record.get("weights") if isinstance(record, dict) else None
+    return name if isinstance(name, str) else None
 
 
 # ----------------------------------------------------------------------------- save
@@ -126,13 +266,14 @@ def save_checkpoint(
     optimizer: torch.optim.Optimizer | None,
     meta: Mapping[str, Any],
 ) -> Path:
-    """Write ``<stem>.safetensors`` and ``<stem>.json`` atomically; returns the JSON path.
+    """Write the checkpoint's tensor file and JSON (the protocol of the module docstring);
+    returns the JSON path.
 
     ``meta`` must be JSON-serialisable (paths, tuples and numpy scalars are converted).
     """
     stem = _stem_of(path_stem)
-    stem.parent.mkdir(parents=True, exist_ok=True)
-    weights_path = stem.with_suffix(".safetensors")
+    folder = stem.parent
+    folder.mkdir(parents=True, exist_ok=True)
     json_path = stem.with_suffix(".json")
 
     tensors: dict[str, Tensor] = {}
@@ -147,55 +288,43 @@ def save_checkpoint(
             tensors[f"rng/cuda/{i}"] = state.cpu()
 
     weights = safetensors.torch.save(tensors, metadata={"format": FORMAT})
-    record = {
-        "format": FORMAT,
-        "version": FORMAT_VERSION,
-        "weights": weights_path.name,
-        "sha256": hashlib.sha256(weights).hexdigest(),
+    covered = {
         "meta": dict(meta),
         "optimizer": optim_json,
         "rng": {"numpy": _numpy_rng_state(), "python": _python_rng_state()},
     }
-    text = json.dumps(record, indent=1, default=_json_default).encode()
+    covered = json.loads(json.dumps(covered, default=_json_default))  # as a reader sees it
+    digest = _digest(weights, covered)
+    weights_path = folder / f"{stem.name}.{digest[:12]}.safetensors"
+    record = {"format": FORMAT, "version": FORMAT_VERSION, "weights": weights_path.name,
+              "sha256": digest, **covered}
+    text = json.dumps(record, indent=1).encode()
 
-    tmp_weights = _write_temp(weights_path, weights)
+    clean_stale_temporaries(folder, stem.name + ".", prefix=True)
+    tmp = write_temp(weights_path, weights)
     try:
-        tmp_json = _write_temp(json_path, text)
-    except BaseException:
-        tmp_weights.unlink(missing_ok=True)
-        raise
-    try:
-        os.replace(tmp_weights, weights_path)
-        os.replace(tmp_json, json_path)
-    finally:
-        tmp_weights.unlink(missing_ok=True)
-        tmp_json.unlink(missing_ok=True)
-    _fsync_dir(stem.parent)
-    return json_path
-
-
-def _write_temp(final: Path, data: bytes) -> Path:
-    """``data`` in a fsync'd temporary file beside ``final`` (removed again on failure)."""
-    fd, name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent)
-    tmp = Path(name)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+        os.replace(tmp, weights_path)  # a new name: the previous checkpoint is untouched
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    return tmp
+    fsync_dir(folder)
+    try:
+        atomic_write_bytes(json_path, text)  # the commit point
+    except BaseException:
+        if _referenced_weights(json_path) != weights_path.name:
+            weights_path.unlink(missing_ok=True)
+        raise
+    for old in _weights_files(stem):
+        if old != weights_path:
+            old.unlink(missing_ok=True)
+    return json_path
 
 
-def _fsync_dir(folder: Path) -> None:
-    with contextlib.suppress(OSError):  # not every platform / file system allows it
-        fd = os.open(folder, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+def _digest(weights: bytes, covered: Mapping[str, Any]) -> str:
+    """Version 2's hash: the tensor file's bytes, then the canonical JSON of ``covered``."""
+    h = hashlib.sha256(weights)
+    h.update(json.dumps(covered, sort_keys=True, separators=(",", ":")).encode())
+    return h.hexdigest()
 
 
 def _strip_module(name: str) -> str:
@@ -260,23 +389,21 @@ def _python_rng_state() -> list[Any]:
 
 
 def load_checkpoint(path_stem_or_json: str | Path) -> Checkpoint:
-    """Read and verify a checkpoint (given its stem, JSON or safetensors path)."""
-    stem = _stem_of(path_stem_or_json)
-    json_path = stem.with_suffix(".json")
+    """Read and verify a checkpoint, given its stem, JSON or tensor file path, or a folder
+    (:func:`resolve_checkpoint`)."""
+    json_path = resolve_checkpoint(path_stem_or_json)
     record = _read_record(json_path)
-    weights_path = json_path.parent / str(record.get("weights", stem.name + ".safetensors"))
-    try:
-        data = weights_path.read_bytes()
-    except FileNotFoundError:
-        raise MapleInputError("checkpoint weights file is missing", source=weights_path) from None
-    except OSError as e:
-        raise MapleInputError(f"cannot read ({e})", source=weights_path) from None
-    digest = hashlib.sha256(data).hexdigest()
-    if digest != record.get("sha256"):
+    weights_path = _weights_path(json_path, record)
+    data = read_tensor_file(weights_path)
+    if record["version"] == 1:
+        digest = hashlib.sha256(data).hexdigest()
+    else:
+        digest = _digest(data, {k: record.get(k) for k in ("meta", "optimizer", "rng")})
+    if digest != record["sha256"]:
         raise MapleInputError(
-            f"sha256 {digest[:12]}... does not match {str(record.get('sha256'))[:12]}... "
-            f"recorded in {json_path.name} (the file is truncated, corrupted or from another "
-            "checkpoint)",
+            f"sha256 {digest[:12]}... does not match {record['sha256'][:12]}... "
+            f"recorded in {json_path.name} (a file is truncated, corrupted, edited or from "
+            "another checkpoint)",
             source=weights_path,
         )
     try:
@@ -287,83 +414,131 @@ def load_checkpoint(path_stem_or_json: str | Path) -> Checkpoint:
     model_state = {k[len("model/") :]: v for k, v in tensors.items() if k.startswith("model/")}
     optim_state = None
     if record.get("optimizer") is not None:
-        optim_state = _join_optimizer_state(record["optimizer"], tensors, json_path)
+        optim_state = _join_optimizer_state(record["optimizer"], tensors, weights_path)
     rng_json = record.get("rng") or {}
-    cuda = [tensors[k] for k in sorted(_cuda_keys(tensors), key=lambda k: int(k.split("/")[-1]))]
+    cuda = [tensors[k] for k in sorted(_cuda_keys(tensors, weights_path),
+                                       key=lambda k: int(k.split("/")[-1]))]
     rng = {
         "torch": tensors.get("rng/torch"),
         "cuda": cuda,
         "numpy": rng_json.get("numpy"),
         "python": rng_json.get("python"),
     }
-    meta = record.get("meta") or {}
-    if not isinstance(meta, dict):
-        raise MapleInputError("'meta' must be an object", source=json_path, field="meta")
-    return Checkpoint(model_state, optim_state, rng, meta, json_path)
+    return Checkpoint(model_state, optim_state, rng, record.get("meta") or {}, json_path)
 
 
 def read_checkpoint_meta(path_stem_or_json: str | Path) -> dict[str, Any]:
     """The ``meta`` of a checkpoint without reading its tensors (format checked, hash not)."""
-    json_path = _stem_of(path_stem_or_json).with_suffix(".json")
-    meta = _read_record(json_path).get("meta") or {}
-    if not isinstance(meta, dict):
-        raise MapleInputError("'meta' must be an object", source=json_path, field="meta")
-    return meta
+    return _read_record(resolve_checkpoint(path_stem_or_json)).get("meta") or {}
 
 
-def _read_record(json_path: Path) -> dict[str, Any]:
+def _read_json(json_path: Path) -> Any:
+    """The JSON document of a checkpoint file, read with a size bound."""
     try:
-        text = json_path.read_text(encoding="utf-8")
+        fd = os.open(json_path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+        with os.fdopen(fd, "rb") as f:
+            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+                raise MapleInputError("not a regular file", source=json_path)
+            raw = f.read(MAX_JSON_BYTES + 1)
     except FileNotFoundError:
         raise MapleInputError("checkpoint not found", source=json_path) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise MapleInputError(f"cannot read checkpoint ({e})", source=json_path) from None
+    except IsADirectoryError:
+        raise MapleInputError("is a folder, not a checkpoint file", source=json_path) from None
+    except OSError as e:
+        raise MapleInputError(f"cannot read checkpoint ({e.strerror or e})",
+                              source=json_path) from None
+    if len(raw) > MAX_JSON_BYTES:
+        raise MapleInputError(f"larger than {MAX_JSON_BYTES >> 20} MiB: not a checkpoint's "
+                              "JSON file", source=json_path)
     try:
-        record = json.loads(text)
-    except json.JSONDecodeError as e:
+        return json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise MapleInputError("not UTF-8 text", source=json_path) from None
+    except (json.JSONDecodeError, RecursionError) as e:
         raise MapleInputError(
             f"not valid JSON ({e}); the file is truncated or corrupted", source=json_path
         ) from None
+
+
+def _read_record(json_path: Path) -> dict[str, Any]:
+    record = _read_json(json_path)
     if not isinstance(record, dict) or record.get("format") != FORMAT:
         raise MapleInputError(f"not a {FORMAT} file", source=json_path, field="format")
     version = record.get("version")
-    if version not in SUPPORTED_VERSIONS:
+    if type(version) is not int or version not in SUPPORTED_VERSIONS:
         raise MapleInputError(
             f"unknown checkpoint format version {version!r} (this version of maple reads "
             f"{', '.join(map(str, SUPPORTED_VERSIONS))})",
             source=json_path,
             field="version",
         )
-    if not isinstance(record.get("sha256"), str):
-        raise MapleInputError("missing the weights' sha256", source=json_path, field="sha256")
+    sha = record.get("sha256")
+    if not (isinstance(sha, str) and re.fullmatch(r"[0-9a-f]{64}", sha)):
+        raise MapleInputError("missing the sha256 (64 hex digits)", source=json_path,
+                              field="sha256")
+    for key, kind in (("meta", dict), ("optimizer", dict), ("rng", dict)):
+        if record.get(key) is not None and not isinstance(record[key], kind):
+            raise MapleInputError("must be an object", source=json_path, field=key)
+    rng = record.get("rng") or {}
+    for key in ("numpy", "python"):
+        if rng.get(key) is not None and not isinstance(rng[key], list):
+            raise MapleInputError("must be a list", source=json_path, field=f"rng.{key}")
     return record
 
 
-def _cuda_keys(tensors: Mapping[str, Tensor]) -> list[str]:
-    return [k for k in tensors if k.startswith("rng/cuda/")]
+def _weights_path(json_path: Path, record: Mapping[str, Any]) -> Path:
+    """The tensor file ``record`` names, confined to the JSON's folder."""
+    name = record.get("weights", json_path.stem + ".safetensors")
+    if not (isinstance(name, str) and _WEIGHTS_NAME.match(name)):
+        raise MapleInputError(
+            f"must be a plain file name ending in .safetensors, in the checkpoint's folder; "
+            f"got {str(name)[:80]!r}",
+            source=json_path,
+            field="weights",
+        )
+    folder = json_path.parent
+    path = folder / name
+    if path.is_symlink():
+        try:
+            target = path.resolve(strict=True)
+            inside = target.parent == folder.resolve(strict=True)
+        except (OSError, RuntimeError):
+            inside = False
+        if not inside:
+            raise MapleInputError("is a link out of the checkpoint's folder", source=path,
+                                  field="weights")
+    return path
+
+
+def _cuda_keys(tensors: Mapping[str, Tensor], source: Path) -> list[str]:
+    keys = [k for k in tensors if k.startswith("rng/cuda/")]
+    for k in keys:
+        if not k.split("/")[-1].isdigit():
+            raise MapleInputError(f"bad tensor name {k[:60]!r}", source=source)
+    return keys
 
 
 def _join_optimizer_state(
-    optim_json: Any, tensors: Mapping[str, Tensor], json_path: Path
+    optim_json: Any, tensors: Mapping[str, Tensor], source: Path
 ) -> dict[str, Any]:
     try:
         groups = [dict(g) for g in optim_json["param_groups"]]
         state: dict[int, dict[str, Any]] = {int(i): dict(v) for i, v in optim_json["state"].items()}
+        for g, group in enumerate(groups):
+            for key, value in group.items():
+                if key != "params" and isinstance(value, list):
+                    group[key] = tuple(value)  # e.g. betas
+            for key, t in tensors.items():
+                if key.startswith(f"optim_group/{g}/"):
+                    group[key.split("/", 2)[2]] = t
+        for key, t in tensors.items():
+            if key.startswith("optim/"):
+                _, index, name = key.split("/", 2)
+                state.setdefault(int(index), {})[name] = t
     except (KeyError, TypeError, ValueError, AttributeError):
         raise MapleInputError(
-            "malformed optimizer state", source=json_path, field="optimizer"
+            "malformed optimizer state", source=source, field="optimizer"
         ) from None
-    for g, group in enumerate(groups):
-        for key, value in group.items():
-            if key != "params" and isinstance(value, list):
-                group[key] = tuple(value)  # e.g. betas
-        for key, t in tensors.items():
-            if key.startswith(f"optim_group/{g}/"):
-                group[key.split("/", 2)[2]] = t
-    for key, t in tensors.items():
-        if key.startswith("optim/"):
-            _, index, name = key.split("/", 2)
-            state.setdefault(int(index), {})[name] = t
     return {"state": state, "param_groups": groups}
 
 
@@ -378,6 +553,19 @@ def apply_model_state(model: nn.Module, state: Mapping[str, Tensor], source: str
     """
     while isinstance(getattr(model, "module", None), nn.Module):
         model = model.module  # DDP / DataParallel
+    state = check_model_state(model, state, source)
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as e:  # e.g. a dtype that does not convert
+        raise MapleInputError(f"checkpoint does not load into the model ({e})",
+                              source=source) from None
+
+
+def check_model_state(model: nn.Module, state: Mapping[str, Tensor], source: str | Path
+                      ) -> dict[str, Tensor]:
+    """The state :func:`apply_model_state` would load into ``model`` (prefixes stripped, an
+    earlier layout upgraded), or :class:`MapleInputError` listing what does not fit. ``model``
+    may live on the ``meta`` device: only names and shapes are compared."""
     state = {_strip_module(k): v for k, v in state.items()}
     if hasattr(model, "upgrade_state_dict"):
         state = model.upgrade_state_dict(state)  # an earlier version's layout
@@ -401,7 +589,7 @@ def apply_model_state(model: nn.Module, state: Mapping[str, Tensor], source: str
         raise MapleInputError(
             "checkpoint does not fit the model; " + "; ".join(problems), source=source
         )
-    model.load_state_dict(state, strict=True)
+    return state
 
 
 def apply_optimizer_state(
@@ -410,7 +598,7 @@ def apply_optimizer_state(
     """``optimizer.load_state_dict(state)``, a mismatch raised as :class:`MapleInputError`."""
     try:
         optimizer.load_state_dict(dict(state))
-    except (ValueError, KeyError, RuntimeError) as e:
+    except (ValueError, KeyError, RuntimeError, TypeError, IndexError) as e:
         raise MapleInputError(
             f"optimizer state does not fit the optimizer ({e})", source=source, field="optimizer"
         ) from None
@@ -425,13 +613,13 @@ def _listing(names: list[str]) -> str:
 def restore_rng(ckpt: Checkpoint) -> None:
     """Restore the torch (CPU and CUDA where present), numpy and python RNG states."""
     rng = ckpt.rng
-    if rng.get("torch") is not None:
-        torch.set_rng_state(rng["torch"])
-    cuda = rng.get("cuda") or []
-    if cuda and torch.cuda.is_available():
-        for i, state in enumerate(cuda[: torch.cuda.device_count()]):
-            torch.cuda.set_rng_state(state, i)
     try:
+        if rng.get("torch") is not None:
+            torch.set_rng_state(rng["torch"])
+        cuda = rng.get("cuda") or []
+        if cuda and torch.cuda.is_available():
+            for i, state in enumerate(cuda[: torch.cuda.device_count()]):
+                torch.cuda.set_rng_state(state, i)
         if rng.get("numpy") is not None:
             kind, keys, pos, has_gauss, cached = rng["numpy"]
             state = (kind, np.asarray(keys, dtype=np.uint32), pos, has_gauss, cached)
@@ -439,5 +627,5 @@ def restore_rng(ckpt: Checkpoint) -> None:
         if rng.get("python") is not None:
             version, internal, gauss_next = rng["python"]
             random.setstate((version, tuple(internal), gauss_next))
-    except (TypeError, ValueError) as e:
+    except (TypeError, ValueError, RuntimeError) as e:
         raise MapleInputError(f"malformed RNG state ({e})", source=ckpt.path, field="rng") from None

@@ -31,7 +31,10 @@ class RunInfo:
     stage: str
     """Training stage (``pretrain``, ``sft``, ``rl``, or a test's own name)."""
     run_id: str
-    """Identifier shared by all ranks of the run (e.g. the Rerun recording id)."""
+    """Identifier shared by all ranks of the run (e.g. the Rerun recording id). A resumed run's
+    ends in ``.from_step_<start_step>``: the steps it runs may overlap those a crashed run
+    recorded under the plain id (everything after that run's last checkpoint), so its
+    recording is a separate one whose name says the step it starts at."""
     out_dir: Path
     """The run's output folder (checkpoints, metrics)."""
     rank: int = 0

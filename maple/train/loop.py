@@ -34,12 +34,16 @@ from tqdm import tqdm
 from maple.configio import config_to_dict
 from maple.errors import MapleError, MapleInputError
 from maple.train.checkpoint import (
+    Checkpoint,
     apply_model_state,
     apply_optimizer_state,
     checkpoint_stem,
+    clean_checkpoint_folder,
     keep_last,
     latest_checkpoint,
+    list_checkpoints,
     load_checkpoint,
+    load_newest_good,
     restore_rng,
     save_checkpoint,
 )
@@ -174,8 +178,9 @@ def run_loop(
     """Train ``model`` for ``cfg.steps`` steps (see the module docstring).
 
     ``resume``: False starts from scratch (refused if ``out_dir`` already holds checkpoints);
-    True continues from the newest checkpoint in ``out_dir`` if there is one, else starts from
-    scratch; a path names the checkpoint (or a folder of them). ``meta``
+    True continues from the newest good checkpoint in ``out_dir`` if there is one (a damaged
+    newer one is skipped with a warning), else starts from scratch; a path names the checkpoint
+    (or a folder of them). ``meta``
     goes into every checkpoint (put the full run config under ``"config"``).
     Raises :class:`TrainingDiverged` on a non-finite loss or gradient norm.
     """
@@ -192,16 +197,20 @@ def run_loop(
     optimizer = build_optimizer(model, cfg.lr, cfg.weight_decay, cfg.betas)
 
     # Resume: model, optimizer, RNG and step from a checkpoint.
-    last_ckpt = _resume_path(resume, out_dir)
-    if last_ckpt is None and resume is False and latest_checkpoint(out_dir) is not None:
+    if dist.is_main:
+        clean_checkpoint_folder(out_dir)  # what crashed saves left behind
+    found = _resume_from(resume, out_dir)
+    if found is None and resume is False and latest_checkpoint(out_dir) is not None:
         raise MapleInputError(
             "the output folder already holds checkpoints of an earlier run: resume it, or "
             "train into another folder",
             source=out_dir,
         )
     start_step = 0
-    if last_ckpt is not None:
-        start_step = _resume(last_ckpt, model, optimizer, stage, cfg, dist)
+    last_ckpt = None
+    if found is not None:
+        start_step = _resume(found, model, optimizer, stage, cfg, dist)
+        last_ckpt = found.path
     ddp_model = wrap_ddp(model, dist, find_unused_parameters=cfg.ddp_find_unused)
 
     metrics_path = out_dir / METRICS_FILE
@@ -209,10 +218,13 @@ def run_loop(
         out_dir.mkdir(parents=True, exist_ok=True)
         trim_metrics(metrics_path, stage, start_step)  # records a crashed run wrote past it
     writer = MetricsWriter(metrics_path, enabled=dist.is_main)
+    run_id = str(meta.get("run_id", f"{out_dir.resolve().name}-{stage}"))
+    if start_step > 0:  # a resumed run's recording says where its steps begin
+        run_id = f"{run_id}.from_step_{start_step}"
     observers.on_start(
         RunInfo(
             stage=stage,
-            run_id=str(meta.get("run_id", f"{out_dir.resolve().name}-{stage}")),
+            run_id=run_id,
             out_dir=out_dir,
             rank=dist.rank,
             world_size=dist.world_size,
@@ -376,33 +388,36 @@ def _save(
     return path
 
 
-def _resume_path(resume: bool | str | Path, out_dir: Path) -> Path | None:
+def _resume_from(resume: bool | str | Path, out_dir: Path) -> Checkpoint | None:
+    """The checkpoint to resume from: with ``resume=True`` the newest good one in ``out_dir``
+    (a damaged newer one is skipped with a warning; None when the folder holds none), with a
+    folder its newest good one, with a file that checkpoint."""
     if resume is False or resume is None:
         return None
-    if resume is True:
-        found = latest_checkpoint(out_dir)
-        if found is None:
-            logger.info("no checkpoint in %s: starting from scratch", out_dir)
-        return found
-    path = Path(resume)
-    if path.is_dir():
-        found = latest_checkpoint(path)
-        if found is None:
-            raise MapleInputError("no checkpoint (step_*.json) in this folder", source=path)
-        return found
-    return path
+    folder = out_dir if resume is True else Path(resume)
+    if resume is not True and not folder.is_dir():
+        return load_checkpoint(folder)
+    ckpt = load_newest_good(folder)
+    if ckpt is None and list_checkpoints(folder):
+        raise MapleInputError("every checkpoint in this folder is damaged (see the warnings "
+                              "above); move them away to start from scratch", source=folder)
+    if ckpt is None and resume is not True:
+        raise MapleInputError("no checkpoint (step_*.json) in this folder", source=folder)
+    if ckpt is None:
+        logger.info("no checkpoint in %s: starting from scratch", out_dir)
+    return ckpt
 
 
 def _resume(
-    path: Path,
+    ckpt: Checkpoint,
     model: nn.Module,
     optimizer: torch.optim.Optimizer,
     stage: str,
     cfg: LoopConfig,
     dist: DistInfo,
 ) -> int:
-    """Load model, optimizer and RNG state from ``path``; returns the step to continue from."""
-    ckpt = load_checkpoint(path)
+    """Load model, optimizer and RNG state from ``ckpt``; returns the step to continue from."""
+    path = ckpt.path
     saved_stage = ckpt.meta.get("stage")
     if saved_stage != stage:
         raise MapleInputError(

@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import IO, Any
 
 from maple.errors import MapleInputError
+from maple.fileio import atomic_write_text
 
 
 class MetricsWriter:
@@ -99,13 +99,7 @@ def trim_metrics(path: str | Path, stage: str, from_step: int) -> None:
         for r in read_metrics(path)
         if not (r.get("stage") == stage and int(r.get("step", -1)) >= from_step)
     ]
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
-        for r in kept:
-            f.write(json.dumps(r, allow_nan=False) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    atomic_write_text(path, "".join(json.dumps(r, allow_nan=False) + "\n" for r in kept))
 
 
 class Meter:

@@ -1,9 +1,10 @@
 """``maple train``: the run configuration and the stage sequence pretrain -> sft -> rl.
 
 Layout of a run folder ``<out_dir>/<name>/``: one folder per stage (``pretrain/``, ``sft/``,
-``rl/``) with its checkpoints (``step_<n>.safetensors`` + ``.json``) and ``metrics.jsonl``;
-``model.safetensors`` + ``model.json``: the newest finished stage's weights with the full run
-config (what ``maple eval`` and ``maple-workbench`` load); ``eval.json``: the held-out
+``rl/``) with its checkpoints (``step_<n>.json`` + ``step_<n>.<hash>.safetensors``, see
+:mod:`maple.train.checkpoint`) and ``metrics.jsonl``; ``model.json`` + its tensor file: the
+newest finished stage's weights with the full run config (what ``maple eval`` and
+``maple-workbench`` load, given the file or the run folder); ``eval.json``: the held-out
 evaluation after each stage. A stage starts from the previous stage's final weights when they
 exist (``rl`` also keeps a frozen copy of them as the reference policy for the KL term).
 """
@@ -24,13 +25,19 @@ import torch
 from maple.configio import config_from_dict, config_to_dict, load_config
 from maple.data.config import SampleConfig
 from maple.errors import MapleInputError
+from maple.fileio import atomic_write_text
 from maple.losses import LossConfig
 from maple.model import MapleModel, ModelConfig
 from maple.rewards import RewardConfig
 from maple.train.checkpoint import (
+    Checkpoint,
     apply_model_state,
-    latest_checkpoint,
+    check_model_state,
+    list_checkpoints,
     load_checkpoint,
+    load_newest_good,
+    read_checkpoint_meta,
+    resolve_checkpoint,
     save_checkpoint,
 )
 from maple.train.data import DataConfig, batch_stream, build_datasets, eval_batches
@@ -39,6 +46,7 @@ from maple.train.evaluate import open_loop, rollout_eval
 from maple.train.hooks import ObserverList, wants_trace
 from maple.train.loop import LoopConfig, StepOutput, run_loop, seed_everything
 from maple.train.stages import StageConfig, pretrain_step, rl_step, sft_step
+from maple.train.trust import check_untrusted_config
 
 logger = logging.getLogger(__name__)
 
@@ -72,9 +80,44 @@ class TrainConfig:
     sft: LoopConfig = field(default_factory=lambda: LoopConfig(steps=400))
     rl: LoopConfig = field(default_factory=lambda: LoopConfig(steps=100, lr=1e-4))
 
+    def __post_init__(self) -> None:
+        name = self.name
+        if (not name or name in (".", "..") or any(c in name for c in "/\\\0")
+                or len(name) > MAX_NAME_CHARS):
+            raise MapleInputError(
+                f"must be a single folder name (no '/', '\\', NUL, not '.' or '..', at most "
+                f"{MAX_NAME_CHARS} characters), got {name[:80]!r}", field="name")
+        if not self.out_dir or "\0" in self.out_dir:
+            raise MapleInputError(f"must be a folder path, got {self.out_dir[:80]!r}",
+                                  field="out_dir")
+
     @property
     def run_dir(self) -> Path:
         return Path(self.out_dir) / self.name
+
+
+MAX_NAME_CHARS = 200
+
+
+def check_run_dir(cfg: TrainConfig) -> Path:
+    """Create the run folder ``<out_dir>/<name>`` once every part is checked: an existing
+    file in the way or a folder that cannot be written raises :class:`MapleInputError`
+    (nothing is created then). Returns the run folder."""
+    run = cfg.run_dir
+    for p, key in ((Path(cfg.out_dir), "out_dir"), (run, "name")):
+        if p.exists() and not p.is_dir():
+            raise MapleInputError("exists and is not a folder", source=p, field=key)
+    probe = run
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
+        raise MapleInputError(f"{probe} is not a writable folder", source=run, field="out_dir")
+    try:
+        run.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise MapleInputError(f"cannot create the run folder ({e.strerror or e})", source=run,
+                              field="out_dir") from None
+    return run
 
 
 def load_train_config(path: str | Path | None, overrides: Sequence[str] = ()) -> TrainConfig:
@@ -105,18 +148,44 @@ def upgrade_config(raw: dict) -> dict:
     return out
 
 
-def load_model(path: str | Path, device: str | torch.device = "cpu"
-               ) -> tuple[MapleModel, TrainConfig]:
-    """A model and its run config from a checkpoint (``model.json`` or any stage checkpoint);
-    the checkpoint carries its own config, so no other file is needed."""
-    ckpt = load_checkpoint(path)
-    raw = ckpt.meta.get("config")
-    if not isinstance(raw, dict) or "model" not in raw:
-        raise MapleInputError("checkpoint has no run config (meta.config)", source=path)
-    cfg = config_from_dict(TrainConfig, upgrade_config(raw), source=path)
+def load_model(path: str | Path, device: str | torch.device = "cpu", *,
+               trust_config: bool = False) -> tuple[MapleModel, TrainConfig]:
+    """A model and its run config from a checkpoint: ``model.json``, any stage checkpoint, or a
+    folder (:func:`find_checkpoint`); the checkpoint carries its own config, so no other file is
+    needed. Unless ``trust_config``, a config beyond the limits of :mod:`maple.train.trust` is
+    refused before anything is built or the tensors are read."""
+    json_path = find_checkpoint(path)
+    raw = read_checkpoint_meta(json_path).get("config")
+    cfg = _stored_config(raw, json_path)
+    if not trust_config:
+        check_untrusted_config(cfg, json_path)
+    ckpt = load_checkpoint(json_path)
+    if ckpt.meta.get("config") != raw:
+        raise MapleInputError("the checkpoint changed while it was being loaded", source=json_path)
+    if not cfg.model.qwen_path:  # names and shapes first, on the meta device (no memory)
+        with torch.device("meta"):
+            check_model_state(build_model(cfg), ckpt.model_state, json_path)
     model = build_model(cfg)
-    apply_model_state(model, ckpt.model_state, source=path)
+    apply_model_state(model, ckpt.model_state, source=json_path)
     return model.to(device).eval(), cfg
+
+
+def _stored_config(raw: object, source: Path) -> TrainConfig:
+    if not isinstance(raw, dict) or "model" not in raw:
+        raise MapleInputError("checkpoint has no run config (meta.config)", source=source)
+    return config_from_dict(TrainConfig, upgrade_config(raw), source=f"{source}: meta.config")
+
+
+def find_checkpoint(path: str | Path) -> Path:
+    """The checkpoint JSON ``path`` names: a checkpoint's stem, JSON or tensor file; a run
+    folder (its ``model.json``, else the newest good checkpoint of its last stage folder with
+    one); a stage folder (its newest good checkpoint)."""
+    path = Path(path)
+    if path.is_dir() and not (path / "model.json").is_file() and not list_checkpoints(path):
+        for st in reversed(STAGES):
+            if list_checkpoints(path / st):
+                return resolve_checkpoint(path / st)
+    return resolve_checkpoint(path)
 
 
 def _detached(fn):
@@ -188,9 +257,7 @@ def evaluate(model, cfg: TrainConfig, held) -> dict[str, float]:
 
 
 def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True))
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True))
 
 
 def train(cfg: TrainConfig, stage: Stage = "all", *, resume: bool = False,
@@ -202,12 +269,12 @@ def train(cfg: TrainConfig, stage: Stage = "all", *, resume: bool = False,
     if stage not in (*STAGES, "all"):
         raise MapleInputError(f"unknown stage {stage!r} (valid: pretrain, sft, rl, all)",
                               field="--stage")
+    run = check_run_dir(cfg)  # before anything is written
     own_dist = dist is None
     dist = dist or init_distributed(cfg.device)
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     todo = list(STAGES) if stage == "all" else [stage]
-    run = cfg.run_dir
     summary: dict = {"run_dir": str(run), "stages": {}}
     try:
         train_ds, held = build_datasets(cfg.data, cfg.sample)
@@ -220,11 +287,13 @@ def train(cfg: TrainConfig, stage: Stage = "all", *, resume: bool = False,
         model = build_model(cfg)
         meta = {"config": config_to_dict(cfg)}
         for st in todo:
-            start = init if (init is not None and st == todo[0]) else _previous(run, st)
+            if init is not None and st == todo[0]:
+                start = load_checkpoint(find_checkpoint(init))
+            else:
+                start = _previous(run, st)
             if start is not None:
-                ckpt = load_checkpoint(start)
-                apply_model_state(model, ckpt.model_state, source=start)
-                logger.info("stage %s starts from %s", st, start)
+                apply_model_state(model, start.model_state, source=start.path)
+                logger.info("stage %s starts from %s", st, start.path)
             ref = None
             if st == "rl" and cfg.loss.kl_beta > 0:
                 ref = copy.deepcopy(model).to(dist.device).eval()
@@ -258,13 +327,13 @@ def train(cfg: TrainConfig, stage: Stage = "all", *, resume: bool = False,
             shutdown(dist)
 
 
-def _previous(run: Path, stage: str) -> Path | None:
-    """The final checkpoint of the stage before ``stage`` in this run folder, if any."""
+def _previous(run: Path, stage: str) -> Checkpoint | None:
+    """The newest good checkpoint of the stage before ``stage`` in this run folder, if any."""
     i = STAGES.index(stage)
     for prev in reversed(STAGES[:i]):
-        p = latest_checkpoint(run / prev)
-        if p is not None:
-            return p
+        ckpt = load_newest_good(run / prev)
+        if ckpt is not None:
+            return ckpt
     return None
 
 

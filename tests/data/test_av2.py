@@ -282,3 +282,15 @@ def test_corrupted_positions_are_flagged(tmp_path):
     assert {(f.agent_id, f.kind, f.step) for f in flags} == {
         (tid[row], "jump", int(ts[row])), (tid[row], "jump", int(ts[row]) + 1)}
     assert all(f.value > 1000 for f in flags)
+
+
+def test_track_count_is_checked_before_arrays_are_built():
+    """More tracks than ``max_agents`` (the real sample has 56 kept): refused naming the file,
+    before the (A, S, 5) state array is built."""
+    from maple.limits import override_limits
+
+    with override_limits(max_agents=55):
+        with pytest.raises(SceneFormatError) as e:
+            load_av2(PARQUET)
+    assert str(PARQUET) in str(e.value) and "track_id: 56 is more than the limit of 55" in str(
+        e.value)

@@ -233,7 +233,7 @@ def test_unknown_types_are_named_in_the_notes(tmp_path, raw):
 
 
 def test_glitches_are_kept_and_flagged(tmp_path, raw):
-    """A velocity spike (a real WOMD glitch: logged speed -20 m/s) and a 10^7 m jump at valid
+    """A velocity spike (a real WOMD glitch: logged speed -20 m/s) and a 10^5 m jump at valid
     steps are imported as they are and counted as implausible motion by `scenes info`."""
     from maple.scene.plausibility import implausible_motion
     from maple.scene.summary import format_summary, scene_summary
@@ -248,7 +248,7 @@ def test_glitches_are_kept_and_flagged(tmp_path, raw):
         o = d["objects"][obj]
         h = o["heading"][k_vel]
         o["velocity"][k_vel] = {"x": -20.2 * np.cos(h), "y": -20.2 * np.sin(h)}
-        o["position"][k_pos] = {"x": 1e7, "y": o["position"][k_pos]["y"], "z": 0.0}
+        o["position"][k_pos] = {"x": 1e5, "y": o["position"][k_pos]["y"], "z": 0.0}
     sc = load_womd(_write(tmp_path, _mutated(raw, fn)))
     oid = str(raw["objects"][obj]["id"])
     flags = [f for f in implausible_motion(sc) if f.agent_id == oid]
@@ -256,6 +256,18 @@ def test_glitches_are_kept_and_flagged(tmp_path, raw):
                                                ("jump", steps[31])}
     text = format_summary(scene_summary(sc))
     assert "implausible motion" in text and f"agent {oid}" in text
+
+
+def test_position_beyond_the_limit_is_refused_with_the_field(tmp_path, raw):
+    """A position of 10^7 m is beyond |x| <= 1e6 m (maple.limits): refused, naming the file,
+    the agent and step, and the variable that raises the limit."""
+    def fn(d):
+        d["objects"][0]["position"][0]["x"] = 1e7
+    path = _write(tmp_path, _mutated(raw, fn))
+    with pytest.raises(SceneFormatError) as e:
+        load_womd(path)
+    msg = str(e.value)
+    assert str(path) in msg and ".x[" in msg and "MAPLE_MAX_ABS_POSITION_M" in msg
 
 
 def test_nan_token(tmp_path):
@@ -273,3 +285,16 @@ def test_not_an_object(tmp_path):
 def test_empty_objects(tmp_path, raw):
     d = _mutated(raw, lambda d: d.update(objects=[]))
     _expect(_write(tmp_path, d), "objects")
+
+
+def test_object_count_is_checked_before_tracks_are_built(tmp_path, raw):
+    """More objects than ``max_agents``: refused on the list's length, naming the file."""
+    from maple.limits import override_limits
+
+    path = _write(tmp_path, raw)
+    with override_limits(max_agents=len(raw["objects"]) - 1):
+        with pytest.raises(SceneFormatError) as e:
+            load_womd(path)
+    assert str(e.value).startswith(f"{path}: objects: {len(raw['objects'])} is more than")
+    assert "MAPLE_MAX_AGENTS" in str(e.value)
+    load_womd(path)  # within the default limits

@@ -235,3 +235,40 @@ def test_expert_logs_are_collision_free_and_obey_lights():
     assert len(raw_bad) <= 0.005 * n, raw_bad
     assert final["collisions"] == 0 and final["red_light_runs"] == 0, bad
     assert final["stop_sign_violations"] <= 0.01 * n, bad
+
+
+def test_the_plan_is_streamed(monkeypatch):
+    """`generate --n 100000000` built the whole plan (1.7 GB) before writing anything: the
+    plan is now an iterator, consumed one chunk at a time."""
+    import itertools
+
+    from maple.scene import generator
+
+    plan = generator.iter_scene_plan(None, 10**15, 7)
+    assert list(itertools.islice(plan, 40)) == scene_plan(None, 40, 7)
+    with pytest.raises(MapleInputError, match="types"):
+        generator.iter_scene_plan(["Nope"], 10**15, 7)  # checked at the call, not lazily
+    with pytest.raises(MapleInputError, match="no scenario types"):
+        generator.iter_scene_plan([], 1, 7)
+    chunks = []
+
+    def fake_batch(plan, **kw):
+        chunks.append(len(plan))
+        return [(p, {}) for p in plan]
+    monkeypatch.setattr(generator, "generate_batch", fake_batch)
+    first = list(itertools.islice(generate_scenes(None, 10**15, 3, with_report=True), 20))
+    assert [p for p, _ in first] == scene_plan(None, 20, 3)
+    assert chunks == [generator.CHUNK, generator.CHUNK]
+
+
+@pytest.mark.slow
+def test_pool_keeps_the_order_across_chunks():
+    """More than one chunk with workers: the pool path (a bounded window of chunks in
+    flight) yields the scenes in plan order, the same as one process."""
+    from maple.scene.generator import CHUNK
+
+    n = CHUNK + 2
+    one = [dumps(s) for s in generate_scenes(["HighwayCutIn"], n, 4, duration_s=9.0)]
+    two = [dumps(s) for s in generate_scenes(["HighwayCutIn"], n, 4, duration_s=9.0,
+                                             workers=2)]
+    assert one == two and len(one) == n

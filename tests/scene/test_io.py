@@ -86,7 +86,9 @@ def scenes(draw) -> Scene:
         if draw(st.booleans()) else [],
     )
     A = draw(st.integers(1, 4))
-    states = np.array(draw(st.lists(finite, min_size=A * S * 5, max_size=A * S * 5)))
+    # each state column within its bound (maple.limits): x, y, yaw, speed, accel
+    col = [finite, finite, st.floats(-1000, 1000), st.floats(-100, 100), st.floats(-100, 100)]
+    states = np.array([[[draw(c) for c in col] for _ in range(S)] for _ in range(A)])
     agents = AgentTracks.build(
         ids=draw(st.lists(st.text(min_size=1, max_size=5), min_size=A, max_size=A, unique=True)),
         types=draw(st.lists(st.sampled_from([int(v) for v in AgentType]), min_size=A,

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import re
 
 import numpy as np
 import pytest
@@ -65,12 +66,15 @@ def test_files_and_layout(tmp_path):
     model, opt = make()
     train_steps(model, opt, *regression_data(), 1)
     wrapped = {f"module.{k}": v for k, v in model.state_dict().items()}
-    save_checkpoint(tmp_path / "c", wrapped, opt, {"config": {"a": (1, 2)}, "p": tmp_path})
-    assert sorted(os.listdir(tmp_path)) == ["c.json", "c.safetensors"]  # no temporary files
-    ck = load_checkpoint(tmp_path / "c.safetensors")
+    path = save_checkpoint(tmp_path / "c", wrapped, opt, {"config": {"a": (1, 2)}, "p": tmp_path})
+    weights = weights_of(path)
+    assert sorted(os.listdir(tmp_path)) == sorted(["c.json", weights.name])  # no temporaries
+    assert re.fullmatch(r"c\.[0-9a-f]{12}\.safetensors", weights.name)
+    ck = load_checkpoint(weights)
     assert set(ck.model_state) == set(model.state_dict())  # "module." stripped
     record = json.loads((tmp_path / "c.json").read_text())
-    assert record["version"] == 1 and len(record["sha256"]) == 64
+    assert record["version"] == 2 and len(record["sha256"]) == 64
+    assert weights.name == f"c.{record['sha256'][:12]}.safetensors"
     assert record["meta"]["config"] == {"a": [1, 2]}
     assert record["optimizer"]["param_groups"][0]["betas"] == [0.9, 0.99]
     assert ck.optim_state["param_groups"][0]["betas"] == (0.9, 0.99)
@@ -96,8 +100,13 @@ def test_rng_round_trip(tmp_path):
 
 def saved(tmp_path):
     model, opt = make()
-    save_checkpoint(tmp_path / "c", model.state_dict(), opt, {"step": 1})
-    return tmp_path / "c.safetensors", tmp_path / "c.json"
+    path = save_checkpoint(tmp_path / "c", model.state_dict(), opt, {"step": 1})
+    return weights_of(path), path
+
+
+def weights_of(json_path):
+    """The tensor file a checkpoint's JSON names."""
+    return json_path.parent / json.loads(json_path.read_text())["weights"]
 
 
 def test_truncated_weights(tmp_path):
@@ -105,7 +114,7 @@ def test_truncated_weights(tmp_path):
     weights.write_bytes(weights.read_bytes()[:-10])
     with pytest.raises(MapleInputError) as e:
         load_checkpoint(tmp_path / "c")
-    assert str(weights) in str(e.value) and "sha256" in str(e.value)
+    assert e.value.source == str(weights) and "truncated" in str(e.value)
 
 
 def test_corrupted_weights(tmp_path):
@@ -120,9 +129,11 @@ def test_corrupted_weights(tmp_path):
 
 def test_garbage_safetensors_with_matching_hash(tmp_path):
     weights, json_path = saved(tmp_path)
-    weights.write_bytes(b"\x00garbage" * 10)
+    header = b'{"x": {"dtype": "F32", "shape": [3], "data_offsets": [0, 8]}}'
+    weights.write_bytes(len(header).to_bytes(8, "little") + header + b"\x00" * 8)
     record = json.loads(json_path.read_text())
-    record["sha256"] = __import__("hashlib").sha256(weights.read_bytes()).hexdigest()
+    covered = {k: record[k] for k in ("meta", "optimizer", "rng")}
+    record["sha256"] = ckpt_mod._digest(weights.read_bytes(), covered)
     json_path.write_text(json.dumps(record))
     with pytest.raises(MapleInputError, match="not a valid safetensors") as e:
         load_checkpoint(json_path)
@@ -134,8 +145,8 @@ def test_hash_of_another_checkpoint(tmp_path):
     other = tmp_path / "other"
     other.mkdir()
     model, _ = make(seed=3)
-    save_checkpoint(other / "c", model.state_dict(), None, {})
-    weights.write_bytes((other / "c.safetensors").read_bytes())
+    weights.write_bytes(weights_of(save_checkpoint(other / "c", model.state_dict(), None, {}))
+                        .read_bytes())
     with pytest.raises(MapleInputError, match="does not match"):
         load_checkpoint(tmp_path / "c")
 
@@ -190,8 +201,8 @@ def test_failed_save_keeps_previous_checkpoint(tmp_path, monkeypatch):
     real_fsync = os.fsync
 
     def failing_fsync(fd):
-        calls["n"] += 1
-        if calls["n"] == 2:  # the JSON's temporary file
+        if ".c.json." in os.readlink(f"/proc/self/fd/{fd}"):  # the JSON's temporary file
+            calls["n"] += 1
             raise OSError("disk full")
         real_fsync(fd)
 
@@ -202,6 +213,7 @@ def test_failed_save_keeps_previous_checkpoint(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="disk full"):
         save_checkpoint(tmp_path / "c", model.state_dict(), opt, {"step": 2})
     monkeypatch.undo()
+    assert calls["n"] == 1
     assert {p: p.read_bytes() for p in tmp_path.iterdir()} == before  # temporaries removed
     assert load_checkpoint(tmp_path / "c").meta == {"step": 1}
 
@@ -220,5 +232,5 @@ def test_latest_and_keep_last(tmp_path):
         "step_00000020.json",
         "step_00000100.json",
     ]
-    assert not (tmp_path / "step_00000005.safetensors").exists()
+    assert not list(tmp_path.glob("step_00000005.*"))
     assert keep_last(tmp_path, 0) == []

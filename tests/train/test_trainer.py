@@ -53,8 +53,8 @@ def test_resume_continues_the_same_loss_sequence(tmp_path, monkeypatch):
     # a run killed after its step-3 checkpoint, then resumed
     b = replace(cfg, out_dir=str(tmp_path / "b"))
     shutil.copytree(cfg.run_dir, b.run_dir)
-    (b.run_dir / "sft" / "step_00000006.json").unlink()
-    (b.run_dir / "sft" / "step_00000006.safetensors").unlink()
+    for f in (b.run_dir / "sft").glob("step_00000006.*"):  # the JSON and its tensor file
+        f.unlink()
     train(b, "sft", resume=True)
     again = _losses(b.run_dir / "sft" / "metrics.jsonl")
     assert again == pytest.approx(full, rel=1e-6, abs=1e-7)

@@ -412,3 +412,32 @@ def test_pipeline_computes_while_a_send_waits_and_draws_the_newest(browser, app)
     page.get_by_role("tab", name="Compare").click()
     page.get_by_text(f"edits: {len(view.session.history.edits)};").first.wait_for(
         timeout=30_000)
+
+
+def test_a_huge_first_scene_file_is_not_loaded_at_start(models, tmp_path, wb_scenes,
+                                                         monkeypatch):
+    """The first file of --scenes was loaded at start whatever its size (a huge one blocked
+    the server); now one over the bound is only offered in the picker."""
+    import workbench.app as wapp
+
+    scenes = tmp_path / "scenes"
+    scenes.mkdir()
+    huge = scenes / "a_huge.json"
+    huge.write_bytes(b" " * (wapp.FIRST_SCENE_MAX_BYTES + 1))
+    save_scene(wb_scenes[1], scenes / "b_small.json")
+    loaded = []
+    real = wapp.load_scene
+    monkeypatch.setattr(wapp, "load_scene", lambda p: loaded.append(Path(p).name) or real(p))
+    wb = WorkbenchApp(models, scenes_dir=scenes, recordings_dir=tmp_path / "r", port=0)
+    try:
+        assert loaded == ["b_small.json"]
+        assert wb.first_scene.meta.scene_id == wb_scenes[1].meta.scene_id
+        assert list_files(scenes, (".json",)) == ["a_huge.json", "b_small.json"]
+    finally:
+        wb.stop()
+
+
+def test_an_address_of_another_machine_is_refused_before_viser(models, tmp_path, wb_scenes):
+    with pytest.raises(MapleInputError, match="--host"):
+        WorkbenchApp(models, scenes_dir=tmp_path / "s", recordings_dir=tmp_path / "r",
+                     scene=wb_scenes[0], host="192.0.2.1", port=0)

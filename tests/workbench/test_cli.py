@@ -89,7 +89,7 @@ def test_record_setups_side_by_side(tmp_path):
     forced = next(t for t in data.traces if t.prefix == "planner_2_scorer")
     react = forced.planner[0, 1:][forced.planner[0, 1:] >= 0]
     assert len(react) and (react == 2).all()  # planner=2 is pool id 2, named planner_2
-    assert not list(tmp_path.glob("*.partial.rrd"))
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["case.rrd"]  # no temporary left
 
 
 def test_record_and_open_reject_bad_input(tmp_path):
