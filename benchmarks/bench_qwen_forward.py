@@ -21,6 +21,7 @@ import torch
 from maple.data.config import SampleConfig
 from maple.data.dataset import SceneWindowDataset, collate
 from maple.model import MapleModel, ModelConfig, count_parameters
+from maple.rollout import rollout
 from maple.scene.generator import generate_scene
 
 
@@ -50,7 +51,7 @@ def main() -> None:
         for i in range(args.warmup + args.iters):
             sync()
             t = time.perf_counter()
-            model(batch)
+            rollout(model, batch, horizon=0, policy="greedy", rewards=False)
             sync()
             if i >= args.warmup:
                 times.append((time.perf_counter() - t) * 1000)

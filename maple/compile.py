@@ -27,13 +27,12 @@ import torch
 _COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def compiled_frame(model: torch.nn.Module) -> tuple[Callable, Callable]:
-    """``(transition, decode)``: ``model.transition`` and :func:`maple.rollout.decode_frame`
-    compiled for ``model`` (cached per model)."""
+def compiled_frame(model: torch.nn.Module, decode_frame: Callable) -> tuple[Callable, Callable]:
+    """``(transition, decode)``: ``model.transition`` and ``decode_frame`` (the rollout's
+    :func:`maple.rollout.decode_frame`, passed in so that this module does not import the
+    rollout) compiled for ``model`` (cached per model)."""
     hit = _COMPILED.get(model)
     if hit is None:
-        from maple.rollout import decode_frame
-
         mode = os.environ.get("MAPLE_COMPILE_MODE") or None
         opts = dict(dynamic=False, mode=mode)
         hit = (torch.compile(model.transition, **opts), torch.compile(decode_frame, **opts))

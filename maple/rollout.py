@@ -33,6 +33,7 @@ from torch import Tensor
 
 from maple.data.dataset import Batch
 from maple.model.encoder import dyn_from_states
+from maple.model.planner import default_planner
 from maple.rewards import (
     RewardConfig,
     RewardInputs,
@@ -545,7 +546,7 @@ def rollout(
     if compiled:
         from maple.compile import compiled_frame
 
-        transition, decode = compiled_frame(model)
+        transition, decode = compiled_frame(model, decode_frame)
     rec: dict[str, list] = {}
     valid = mask
     for d in range(T + 1):
@@ -655,9 +656,7 @@ def trace_rewards(trace: RolloutTrace, batch: Batch, cfg: RewardConfig | None = 
 def model_default_planner(batch: Batch, num_planners: int) -> Tensor:
     """Pool ids (B, N_R) of the reactive slots: the scene's planner override where set (an
     agent's ``planner`` p >= 0 is behaviour planner p, pool id ``1 + p mod N_P``), else the
-    behaviour category's and type's planner (:func:`maple.model.default_planner`)."""
-    from maple.model.maple import default_planner
-
+    behaviour category's and type's planner (:func:`maple.model.planner.default_planner`)."""
     sl = batch.reactive_slots
     beh = default_planner(batch.behavior[:, sl], num_planners, batch.types[:, sl])
     own = batch.planner[:, sl]

@@ -54,6 +54,7 @@ import pyarrow.parquet as pq
 
 from maple.data import route as rt
 from maple.errors import SceneFormatError
+from maple.geometry.planar import centerline_between
 from maple.scene.bounds import check_count
 from maple.scene.fields import FILE_NOT_FOUND, FieldReader, read_json
 from maple.scene.types import (
@@ -305,7 +306,7 @@ def _section(r: FieldReader, d: dict, key: str) -> list[tuple[str, dict]]:
 def load_av2_map(path: str | Path, *, derive_centerlines: bool = False) -> SceneMap:
     """Reads an AV2 ``log_map_archive_*.json`` (lanes, crosswalks, drivable areas).
     ``derive_centerlines``: the lanes have boundaries only (sensor-dataset maps); centerlines
-    come from :func:`maple.data.av2_sensor.derive_centerline`."""
+    come from :func:`maple.geometry.planar.centerline_between`."""
     path = Path(path)
     r = FieldReader(path)
     d = r.obj(_read_map_json(path), "<root>")
@@ -321,9 +322,8 @@ def load_av2_map(path: str | Path, *, derive_centerlines: bool = False) -> Scene
         left = _points(r, ld["left_lane_boundary"], f"{f}.left_lane_boundary", min_b)
         right = _points(r, ld["right_lane_boundary"], f"{f}.right_lane_boundary", min_b)
         if derive_centerlines:
-            from maple.data.av2_sensor import derive_centerline
 
-            center = derive_centerline(left, right)
+            center = centerline_between(left, right)
             if len(center) < 2:
                 raise r.fail(f, "boundaries give a centerline of one point")
         else:

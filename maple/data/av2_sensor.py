@@ -9,7 +9,8 @@ Input: one log folder holding
 - ``city_SE3_egovehicle.feather``: the ego's pose in the city frame (same columns less the box)
   on the sensor clock, a superset of the annotation stamps;
 - ``map/log_map_archive_*.json``: the vector map. Its lane segments carry left / right lane
-  boundaries and no centerline: the centerline is derived (:func:`derive_centerline`).
+  boundaries and no centerline: the centerline is derived
+  (:func:`maple.geometry.planar.centerline_between`).
 
 Agents
     A box's city pose is the ego's city pose at the annotation's timestamp (exact stamp; a
@@ -101,17 +102,6 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
         np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
         np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
     ], 1)
-
-
-def derive_centerline(left: np.ndarray, right: np.ndarray, spacing: float = 1.0) -> np.ndarray:
-    """The centerline between a lane's left and right boundaries: both resampled to the same
-    number of points evenly spaced by arc length (about ``spacing`` metres apart, at least 2),
-    then averaged point by point (how AV2's own tools derive it)."""
-    from maple.geometry.planar import resample_count
-
-    length = max(rt.polyline_length(left), rt.polyline_length(right))
-    n = int(np.clip(np.ceil(length / spacing) + 1, 2, 1000))
-    return rt.dedupe_points((resample_count(left, n) + resample_count(right, n)) / 2.0)
 
 
 def _read(path: Path, columns: tuple[str, ...]) -> dict[str, np.ndarray]:

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from maple.data.config import RASTER_CHANNELS, SampleConfig
+from maple.data.route import input_route
 from maple.geometry.planar import arc_length, interp_polyline, lane_controls, project, to_frame
 from maple.scene.types import LightState, Scene
 
@@ -181,10 +182,8 @@ class StaticRaster:
     def build(scene: Scene, config: SampleConfig, route: np.ndarray | None = None
               ) -> StaticRaster:
         """``route``: the ego route drawn in the route channel (default: the one the model is
-        given, :func:`maple.data.samples.input_route`)."""
+        given, :func:`maple.data.route.input_route`)."""
         if route is None:
-            from maple.data.samples import input_route
-
             route = input_route(scene, config)
         m, res = scene.map, config.raster_resolution
         pts = [lane.centerline for lane in m.lanes] + [route]

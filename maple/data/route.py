@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from maple.data.config import SampleConfig
 from maple.errors import SceneFormatError
 from maple.geometry.planar import Segments, dedupe_points, polyline_length, wrap_angle
 from maple.scene.types import (
@@ -429,3 +430,17 @@ def lane_route(scene_map: SceneMap, route_lanes: list[int]) -> np.ndarray | None
     if len(pts) < 2:
         return None
     return thin_polyline(pts)
+
+
+def input_route(scene: Scene, config: SampleConfig) -> np.ndarray:
+    """The ego route polyline (K, 2), world frame, that the model is given (the route tokens,
+    the raster's route channel, the ego's reference route of the rewards):
+    ``config.route_source == "lanes"`` (default) the centrelines of the scene's route lanes
+    (:func:`maple.data.route.lane_route`), as a route planner gives it, falling back to
+    ``scene.route`` where the route lanes are missing; ``"driven"`` (privileged) the scene's
+    route polyline itself, which in generated and logged scenes is the path the ego drove."""
+    if config.route_source == "lanes":
+        pts = lane_route(scene.map, list(scene.route_lanes))
+        if pts is not None:
+            return pts
+    return np.asarray(scene.route, np.float64)

@@ -34,6 +34,7 @@ import numpy as np
 from maple.data.config import SampleConfig
 from maple.data.mapindex import MapIndex
 from maple.data.raster import StaticRaster, render
+from maple.data.route import input_route
 from maple.data.tokens import IGNORE_INDEX, dyn_tokens, state_tokens
 from maple.errors import MapleInputError
 from maple.geometry.planar import arc_length, interp_polyline, project, to_frame, wrap_angle
@@ -283,22 +284,6 @@ def scene_cache(scene: Scene, config: SampleConfig, raster: bool | None = None) 
     if want_raster and entry.static is None:
         entry.static = StaticRaster.build(scene, config, entry.route)
     return entry
-
-
-def input_route(scene: Scene, config: SampleConfig) -> np.ndarray:
-    """The ego route polyline (K, 2), world frame, that the model is given (the route tokens,
-    the raster's route channel, the ego's reference route of the rewards):
-    ``config.route_source == "lanes"`` (default) the centrelines of the scene's route lanes
-    (:func:`maple.data.route.lane_route`), as a route planner gives it, falling back to
-    ``scene.route`` where the route lanes are missing; ``"driven"`` (privileged) the scene's
-    route polyline itself, which in generated and logged scenes is the path the ego drove."""
-    if config.route_source == "lanes":
-        from maple.data.route import lane_route
-
-        pts = lane_route(scene.map, list(scene.route_lanes))
-        if pts is not None:
-            return pts
-    return np.asarray(scene.route, np.float64)
 
 
 # --------------------------------------------------------------------------------------------

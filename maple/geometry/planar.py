@@ -135,6 +135,15 @@ def resample_count(pts: np.ndarray, n: int) -> np.ndarray:
     return interp_polyline(pts, np.linspace(0.0, cum[-1] if len(cum) else 0.0, n), cum)
 
 
+def centerline_between(left: np.ndarray, right: np.ndarray, spacing: float = 1.0) -> np.ndarray:
+    """The centerline between a lane's left and right boundaries: both resampled to the same
+    number of points evenly spaced by arc length (about ``spacing`` metres apart, 2 to 1000),
+    then averaged point by point (how AV2's own tools derive it), repeated points dropped."""
+    length = max(polyline_length(left), polyline_length(right))
+    n = int(np.clip(np.ceil(length / spacing) + 1, 2, 1000))
+    return dedupe_points((resample_count(left, n) + resample_count(right, n)) / 2.0)
+
+
 def split_polyline(pts: np.ndarray, max_len: float, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Cut ``pts`` into equal pieces at most ``max_len`` long, each resampled to ``n`` points.
 

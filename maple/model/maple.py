@@ -10,9 +10,9 @@ feeds the A agent tokens (slot 0 ego, 1..N_R reactive, then background) through
 Planner pool (:class:`~maple.model.planner.PlannerPool`, one module computed in one grouped
 pass): id 0 is the ego planner P^e (``ego_modes`` command-conditioned modes); ids ``1..N_P``
 are the behaviour planners P^1..P^N_P. A reactive agent's default planner is chosen from its
-behaviour category and type (:func:`default_planner`) unless the sample overrides it. Checkpoints of
-the earlier layout (separate ``ego_planner`` and ``planners`` modules) load into this one
-(:meth:`MapleModel.upgrade_state_dict`).
+behaviour category and type (:func:`~maple.model.planner.default_planner`) unless the sample
+overrides it. Checkpoints of the earlier layout (separate ``ego_planner`` and ``planners``
+modules) load into this one (:meth:`MapleModel.upgrade_state_dict`).
 """
 
 from __future__ import annotations
@@ -37,37 +37,6 @@ from maple.model.heads import (
     TrafficHead,
 )
 from maple.model.planner import PlannerPool
-from maple.scene.types import AgentType
-
-# Behaviour planner of each behaviour category for vehicles (Behavior value -> pool id), with
-# a pool of at least 8 planners: cyclists and pedestrians have planners of their own, so that
-# every planner of the paper's pool (N_P = 8) is trained in SFT, and an imported real scene
-# (behaviour unknown) still gives cyclists and pedestrians their own planner.
-PLANNER_OF_BEHAVIOR = (1, 2, 3, 4, 5, 6)  # UNKNOWN, aggressive, cautious, rule-compliant,
-# high-comfort, distracted
-CYCLIST_PLANNER, PEDESTRIAN_PLANNER = 7, 8
-
-
-def default_planner(behavior: Tensor, num_planners: int, types: Tensor | None = None
-                    ) -> Tensor:
-    """Pool id (1..N_P) of each reactive agent's behaviour planner at the start of a rollout
-    (the paper: "for each reactive agent we select an action planner based on the agent's
-    behavior").
-
-    With ``num_planners >= 8`` and ``types`` given: cars and trucks by behaviour category
-    (:data:`PLANNER_OF_BEHAVIOR`: UNKNOWN 1, aggressive 2, cautious 3, rule-compliant 4,
-    high-comfort 5, distracted 6), cyclists 7, pedestrians and static objects 8; planners
-    beyond 8 are reached only through the selector. Otherwise category b -> ``1 + b mod N_P``.
-    """
-    b = behavior.clamp(min=0)
-    if types is None or num_planners < 8:
-        return 1 + b % num_planners
-    table = torch.tensor(PLANNER_OF_BEHAVIOR, device=b.device)
-    pid = table[b.clamp(max=len(PLANNER_OF_BEHAVIOR) - 1)]
-    t = types.to(b.device)
-    pid = torch.where(t == int(AgentType.CYCLIST), CYCLIST_PLANNER, pid)
-    return torch.where((t == int(AgentType.PEDESTRIAN)) | (t == int(AgentType.STATIC)),
-                       PEDESTRIAN_PLANNER, pid)
 
 
 @dataclass
@@ -89,8 +58,9 @@ class Context:
 
 
 class MapleModel(nn.Module):
-    """See the module docstring. ``forward(batch)`` is the single-step path (rollout off):
-    one transition of the initial agent tokens, decoded (``maple.rollout.decode_step``)."""
+    """See the module docstring. The single-step path (rollout off) is
+    ``maple.rollout.rollout(model, batch, horizon=0)``: one transition of the initial agent
+    tokens, decoded."""
 
     def __init__(self, cfg: ModelConfig, data: SampleConfig):
         super().__init__()
@@ -190,17 +160,13 @@ class MapleModel(nn.Module):
         return {"det_logits": det_logits, "det_boxes": det_boxes, "map_logits": map_logits,
                 "map_points": map_points, "light_logits": self.traffic_head(ctx.map_tokens)}
 
-    def forward(self, batch, *args, **kwargs):
-        """Single-step inference (rollout off): the trace of a rollout with ``horizon=0``.
-
-        Given a callable instead of a batch, returns ``batch(self, *args, **kwargs)``: how a
-        training stage runs its whole computation through ``forward`` (what DDP needs to
-        synchronise gradients)."""
-        if callable(batch):
-            return batch(self, *args, **kwargs)
-        from maple.rollout import rollout
-
-        return rollout(self, batch, horizon=0, policy="greedy", rewards=False)
+    def forward(self, *args, **kwargs):
+        """Not a path of its own: a rollout (:func:`maple.rollout.rollout`; ``horizon=0`` is the
+        single-step path) drives the model's parts, and training runs its stage computation
+        through :class:`maple.train.distributed.TrainStep` (what DDP wraps)."""
+        raise TypeError("MapleModel is not called directly: use maple.rollout.rollout(model, "
+                        "batch, horizon=0) for one step (training: maple.train.distributed."
+                        "TrainStep)")
 
 
 def count_parameters(model: nn.Module) -> int:

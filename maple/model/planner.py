@@ -41,6 +41,39 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 
+from maple.scene.types import AgentType
+
+# Behaviour planner of each behaviour category for vehicles (Behavior value -> pool id), with
+# a pool of at least 8 planners: cyclists and pedestrians have planners of their own, so that
+# every planner of the paper's pool (N_P = 8) is trained in SFT, and an imported real scene
+# (behaviour unknown) still gives cyclists and pedestrians their own planner.
+PLANNER_OF_BEHAVIOR = (1, 2, 3, 4, 5, 6)  # UNKNOWN, aggressive, cautious, rule-compliant,
+# high-comfort, distracted
+CYCLIST_PLANNER, PEDESTRIAN_PLANNER = 7, 8
+
+
+def default_planner(behavior: Tensor, num_planners: int, types: Tensor | None = None
+                    ) -> Tensor:
+    """Pool id (1..N_P) of each reactive agent's behaviour planner at the start of a rollout
+    (the paper: "for each reactive agent we select an action planner based on the agent's
+    behavior").
+
+    With ``num_planners >= 8`` and ``types`` given: cars and trucks by behaviour category
+    (:data:`PLANNER_OF_BEHAVIOR`: UNKNOWN 1, aggressive 2, cautious 3, rule-compliant 4,
+    high-comfort 5, distracted 6), cyclists 7, pedestrians and static objects 8; planners
+    beyond 8 are reached only through the selector. Otherwise category b -> ``1 + b mod N_P``.
+    """
+    b = behavior.clamp(min=0)
+    if types is None or num_planners < 8:
+        return 1 + b % num_planners
+    table = torch.tensor(PLANNER_OF_BEHAVIOR, device=b.device)
+    pid = table[b.clamp(max=len(PLANNER_OF_BEHAVIOR) - 1)]
+    t = types.to(b.device)
+    pid = torch.where(t == int(AgentType.CYCLIST), CYCLIST_PLANNER, pid)
+    return torch.where((t == int(AgentType.PEDESTRIAN)) | (t == int(AgentType.STATIC)),
+                       PEDESTRIAN_PLANNER, pid)
+
+
 LatentMode = Literal["posterior", "prior_mean", "prior_sample"]
 
 OUTPUT_INIT_SCALE = 0.01

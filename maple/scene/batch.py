@@ -33,7 +33,7 @@ SimResult = tuple[np.ndarray, np.ndarray, ExpertParams, dict]
 def simulate_batch(builders: list[SceneBuilder]) -> list[SimResult]:
     """Runs the expert over the scenes of ``builders`` (all with the same ``num_steps``).
 
-    Returns per scene what :meth:`SceneBuilder.simulate` returns: states ``(A, S, 5)``
+    Returns per scene: states ``(A, S, 5)``
     ``[x, y, yaw, speed, accel]``, valid ``(A, S)``, the scene's params and a log dict
     (``route`` (A, S) route index of the scene's own world, ``s`` (A, S), ``lc_side`` (A, S)).
     The params are drawn from each scene's rng, as when it is simulated alone.

@@ -2,10 +2,10 @@
 
 A scenario's setup function (:mod:`maple.scene.scenarios`) fills a :class:`SceneBuilder`:
 the ego, the scenario actors (optionally with :class:`Script` triggers), background traffic
-placed along lanes without overlaps, and upstream spawners. :meth:`SceneBuilder.simulate` then
-runs :func:`~maple.scene.expert.expert_step` for every step and returns the logged tracks
-(:func:`maple.scene.batch.simulate_batch` runs several builders' scenes in one expert call
-per step).
+placed along lanes without overlaps, and upstream spawners.
+:func:`maple.scene.batch.simulate_batch` then runs :func:`~maple.scene.expert.expert_step` for
+every step, one call for several builders' scenes, and returns the logged tracks (a builder
+alone: ``simulate_batch([builder])[0]``).
 """
 
 from __future__ import annotations
@@ -218,14 +218,6 @@ class SceneBuilder:
             for k, val in a.overrides.items():
                 getattr(p, k)[i] = val
         return p
-
-    def simulate(self) -> tuple[np.ndarray, np.ndarray, ExpertParams, dict]:
-        """Runs the expert; returns states ``(A, S, 5)``, valid ``(A, S)``, the params and a
-        log dict (``route`` (A, S) route index, ``s`` (A, S), ``lc_side`` (A, S)). The same as
-        :func:`~maple.scene.batch.simulate_batch` of this scene alone."""
-        from maple.scene.batch import simulate_batch
-
-        return simulate_batch([self])[0]
 
     def initial_state(self) -> ExpertState:
         """The expert state at step 0 (agents spawning later inactive, static ones held)."""

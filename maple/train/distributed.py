@@ -10,9 +10,9 @@ DDP's; this module only wraps, reduces logged values and splits batches.
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Literal, overload
+from typing import Any, Literal, overload
 
 import torch
 import torch.distributed as dist
@@ -110,6 +110,32 @@ def init_distributed(device_pref: DevicePref | str = "auto") -> DistInfo:
     return DistInfo(rank, world_size, local_rank, device, backend, owns)
 
 
+class TrainStep(nn.Module):
+    """The module a training loop runs its step through (and DDP wraps): DDP synchronises
+    gradients only for computations that go through the wrapped module's ``forward``, and a
+    MAPLE stage's step (a whole rollout, its losses) is not a forward of the model.
+
+    ``step(StageCall(fn), *args, **kwargs)`` returns ``fn(model, *args, **kwargs)``; any other
+    call is the wrapped model's own forward (a plain model's step calls ``step(x)``). The model
+    is the submodule ``model``: :func:`unwrap` returns it."""
+
+    def __init__(self, model: nn.Module):
+        super().__init__()
+        self.model = model
+
+    def forward(self, fn_or_input: Any, *args: Any, **kwargs: Any) -> Any:
+        if isinstance(fn_or_input, StageCall):
+            return fn_or_input.fn(self.model, *args, **kwargs)
+        return self.model(fn_or_input, *args, **kwargs)
+
+
+@dataclass(frozen=True)
+class StageCall:
+    """A stage computation ``fn(model, ...)`` passed through :class:`TrainStep`'s forward."""
+
+    fn: Callable[..., Any]
+
+
 def wrap_ddp(model: nn.Module, info: DistInfo, find_unused_parameters: bool = False) -> nn.Module:
     """``model`` in DistributedDataParallel when more than one process runs, else itself.
     The model must already be on ``info.device``; DDP broadcasts rank 0's parameters."""
@@ -126,6 +152,8 @@ def unwrap(model: nn.Module) -> nn.Module:
     while True:
         if isinstance(model, (DistributedDataParallel, nn.DataParallel)):
             model = model.module
+        elif isinstance(model, TrainStep):
+            model = model.model
         elif isinstance(getattr(model, "_orig_mod", None), nn.Module):
             model = model._orig_mod  # torch.compile
         else:

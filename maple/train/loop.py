@@ -47,7 +47,14 @@ from maple.train.checkpoint import (
     restore_rng,
     save_checkpoint,
 )
-from maple.train.distributed import DistInfo, all_reduce_mean, barrier, unwrap, wrap_ddp
+from maple.train.distributed import (
+    DistInfo,
+    TrainStep,
+    all_reduce_mean,
+    barrier,
+    unwrap,
+    wrap_ddp,
+)
 from maple.train.hooks import ObserverList, RunInfo, TraceInfo
 from maple.train.metrics import Meter, MetricsWriter, trim_metrics
 from maple.train.optim import build_optimizer, clip_grad, lr_at, set_lr
@@ -211,7 +218,7 @@ def run_loop(
     if found is not None:
         start_step = _resume(found, model, optimizer, stage, cfg, dist)
         last_ckpt = found.path
-    ddp_model = wrap_ddp(model, dist, find_unused_parameters=cfg.ddp_find_unused)
+    ddp_model = wrap_ddp(TrainStep(model), dist, find_unused_parameters=cfg.ddp_find_unused)
 
     metrics_path = out_dir / METRICS_FILE
     if dist.is_main:

@@ -41,7 +41,7 @@ from maple.train.checkpoint import (
     save_checkpoint,
 )
 from maple.train.data import DataConfig, batch_stream, build_datasets, eval_batches
-from maple.train.distributed import DistInfo, init_distributed, shutdown
+from maple.train.distributed import DistInfo, StageCall, init_distributed, shutdown
 from maple.train.evaluate import open_loop, rollout_eval
 from maple.train.hooks import ObserverList, wants_trace
 from maple.train.loop import LoopConfig, StepOutput, run_loop, seed_everything
@@ -207,17 +207,18 @@ def _stage_fn(stage: str, cfg: TrainConfig, ref_model=None, rank: int = 0,
     gen = torch.Generator(device=device).manual_seed(cfg.data.seed * 1000 + 7 + rank)
 
     def step_fn(model, batch, step: int) -> StepOutput:
-        # through model(...) so that a DDP wrapper sees the forward pass
+        # through the loop's TrainStep (model here) so that a DDP wrapper sees the forward pass
         if stage == "pretrain":
-            loss, terms, trace = model(_detached(pretrain_step), batch, lc, sc)
+            loss, terms, trace = model(StageCall(_detached(pretrain_step)), batch, lc, sc)
         elif stage == "sft":
-            loss, terms, trace = model(_detached(sft_step), batch, lc, sc)
+            loss, terms, trace = model(StageCall(_detached(sft_step)), batch, lc, sc)
         else:
             replay = old = None
             if k > 1 and step % k != 0 and "trace" in state:
                 replay, old = state["trace"], state["old_logp"]
-            loss, terms, trace = model(_detached(rl_step), batch, lc, sc, rc, ref_model=ref_model,
-                                       generator=gen, replay=replay, old_logp=old)
+            loss, terms, trace = model(StageCall(_detached(rl_step)), batch, lc, sc, rc,
+                                       ref_model=ref_model, generator=gen, replay=replay,
+                                       old_logp=old)
             if k > 1 and replay is None:
                 from maple.train.stages import rl_logp
 

@@ -68,8 +68,8 @@ def check_untrusted_config(cfg: Any, source: str | Path) -> int:
 def count_parameters(cfg: Any) -> int:
     """Elements of every parameter and buffer of the model ``cfg`` builds, counted on the
     ``meta`` device (no memory is allocated, no weights are read)."""
-    from maple.train.trainer import build_model
+    from maple.model import MapleModel
 
     with torch.device("meta"):
-        model = build_model(cfg)
+        model = MapleModel(cfg.model, cfg.sample)
     return sum(t.numel() for t in model.state_dict().values())

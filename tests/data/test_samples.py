@@ -306,8 +306,7 @@ def test_the_input_route_is_built_from_the_route_lanes_not_the_driven_path():
     """Issue 11, fault 3: the ego's route polyline was the expert's driven path, which tells
     the model where to swerve around the accident. By default it is the route lanes'
     centrelines; "driven" keeps the old, privileged input."""
-    from maple.data.route import lane_route
-    from maple.data.samples import input_route
+    from maple.data.route import input_route, lane_route
     from maple.scene.generator import generate_scene
 
     sc = generate_scene("Accident", 7)

@@ -8,7 +8,7 @@ import dataclasses
 import torch
 
 from maple.model import ModelConfig
-from maple.model.maple import default_planner
+from maple.model.planner import default_planner
 from maple.scene.types import AgentType, Behavior
 from maple.train.trainer import upgrade_config
 from tests.model.conftest import TINY_MODEL, tiny_model

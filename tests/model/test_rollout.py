@@ -45,7 +45,7 @@ def test_cached_step_equals_full_sequence(model, tiny_batch):
 
 def test_horizon_one_equals_single_step_path(model, tiny_batch):
     with torch.no_grad():
-        single = model(tiny_batch)  # one forward pass, rollout off
+        single = rollout(model, tiny_batch, horizon=0, policy="greedy", rewards=False)
         tr = rollout(model, tiny_batch, horizon=1, policy="greedy", rewards=False)
         # frame 0 of the rollout is the single-step path
         assert torch.allclose(tr.plans[:, :, 0], single.plans[:, :, 0], atol=1e-6)
@@ -210,3 +210,9 @@ def test_a_reactive_agents_state_changes_the_egos_plan(model, tiny_batch):
         t1 = rollout(model, other, horizon=0, policy="greedy", rewards=False)
     assert (t1.tokens[b, 0, 0] - t0.tokens[b, 0, 0]).abs().max() > 1e-6
     assert not torch.equal(t1.plans[b, 0, 0], t0.plans[b, 0, 0])
+
+
+def test_the_model_is_not_called_directly(model, tiny_batch):
+    """A rollout drives the model (the single-step path is ``horizon=0``); calling it says so."""
+    with pytest.raises(TypeError, match="rollout"):
+        model(tiny_batch)
