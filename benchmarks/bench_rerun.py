@@ -23,7 +23,8 @@ from maple.train.hooks import RunInfo, TraceInfo
 from maple.train.optim import build_optimizer
 from maple.train.stages import sft_step
 from maple.train.trainer import build_model, load_train_config
-from workbench.rerun_log import RerunObserver, RolloutLogger
+from workbench.rerun.observer import RerunObserver
+from workbench.rerun.rollout_logger import RolloutLogger
 
 
 def main() -> None:

@@ -116,17 +116,17 @@ def eval_command(
 
 
 def _log(path: Path, outcomes) -> None:
-    from maple.fileio import new_temp, replace_temp
-    from workbench.rerun_log import SimLogger
+    """The routes' steps to the Rerun recording ``path``, through the eval observer
+    :data:`maple.eval.observers.SIM_RECORDING` (in ``workbench/``, loaded by its spec)."""
+    from maple.eval.observers import SIM_RECORDING, load_eval_observer
 
-    tmp = new_temp(path)
+    obs = load_eval_observer(SIM_RECORDING, path=str(path))
     try:
-        with SimLogger(tmp) as log:
-            for i, o in enumerate(outcomes):
-                log.begin_route(o.scene, o.record.route_id, index=i)
-                for k, state in enumerate(o.steps or []):
-                    log.step(k, state)
-                log.end_route(o.result)
-        replace_temp(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+        for o in outcomes:
+            obs.on_route(o)
+    except BaseException:
+        abort = getattr(obs, "on_abort", None)
+        if abort is not None:
+            abort()
+        raise
+    obs.on_end()

@@ -58,7 +58,7 @@ def train_command(
             raise MapleInputError("exists and is not a folder", source=rerun_dir,
                                   field="--rerun-dir")
         # the Rerun logger lives in workbench/ and is imported lazily (maple/ never imports it)
-        obs.append(load_observer("workbench.rerun_log:RerunObserver", out_dir=str(rerun_dir),
+        obs.append(load_observer("workbench.rerun.observer:RerunObserver", out_dir=str(rerun_dir),
                                  every=rerun_every))
         cfg = _with_trace_every(cfg)
     observers = ObserverList(obs)

@@ -20,9 +20,9 @@ from maple.scene.generator import generate_scene
 from maple.scene.io import load_scene
 from maple.scene.types import YAW, AgentType, Behavior, Role
 from workbench import edits as E
-from workbench.edits import SCENE_SUFFIXES, safe_path, save_scene_json
-from workbench.panels import list_files
-from workbench.rerun_log import ROLES
+from workbench.edits import safe_path, save_scene_json
+from workbench.panels import list_scene_files, setup_from_fields
+from workbench.rerun.schema import ROLES
 from workbench.session import Setup
 from workbench.tempfiles import write_error
 
@@ -80,6 +80,8 @@ class EditActions:
             raise MapleInputError(f"the seed must be a non-negative integer, got {seed!r}",
                                   field="seed")
         self.session.load(generate_scene(kind, int(seed)))
+        self.scene_file.options = ["(none)", *list_scene_files(self.app.scenes_dir)]
+        self.scene_file.value = "(none)"  # the scene shown is no file of the folder
         self.selected = None
         self.info(f"generated `{kind}` seed {int(seed)}")
         self._changed(camera=True)
@@ -208,18 +210,11 @@ class EditActions:
         except OSError as err:
             raise write_error(err, target, "save as") from None
         rel = path.relative_to(self.app.scenes_dir)
-        self.scene_file.options = ["(none)", *list_files(self.app.scenes_dir, SCENE_SUFFIXES)]
+        self.scene_file.options = ["(none)", *list_scene_files(self.app.scenes_dir)]
         self.info(f"saved `{rel}` in the scenes folder")
 
     def read_setups(self) -> list[Setup]:
-        out = []
-        for f in self.setup_fields[: int(self.n_setups.value)]:
-            src = f["source"].value
-            out.append(Setup(str(f["name"].value).strip(),
-                             source="expert" if src == "expert" else "model",
-                             model="" if src == "expert" else src, ego=f["ego"].value,
-                             reactive=f["reactive"].value, background=f["background"].value))
-        return out
+        return [setup_from_fields(f) for f in self.setup_fields[: int(self.n_setups.value)]]
 
     def apply_setups(self) -> None:
         self.session.set_setups(self.read_setups())
@@ -335,6 +330,7 @@ class EditActions:
         wins = self.session.windows()
         self.window.max = max(1, len(wins) - 1)
         self.window.value = wins.index(self.session.t)
+        self.show_time()
         nplan = max(m.num_planners for m in self.app.models.values())
         _set_options(self.f_planner,
                      ["by behavior", *(f"planner_{k}" for k in range(1, nplan + 1))])

@@ -40,10 +40,10 @@ from maple.scene.types import Scene
 from workbench import views
 from workbench.action_queue import ActionQueue
 from workbench.actions import EditActions
-from workbench.edits import SCENE_SUFFIXES
-from workbench.panels import DEFAULT_SCENE, GuiPanels, list_files
+from workbench.panels import DEFAULT_SCENE, GuiPanels, list_files, list_scene_files
 from workbench.replay import MAP_COLORS, RecordingActions
-from workbench.rerun_log import BOX_HEIGHT, SampleView, sample_view
+from workbench.rerun.schema import BOX_HEIGHT
+from workbench.sample_view import SampleView, sample_view
 from workbench.scene_draw import SceneDrawer
 from workbench.session import LoadedModel, Session
 from workbench.web_server import OriginPolicy, check_bind, origin_checked_serve
@@ -117,7 +117,7 @@ class WorkbenchApp:
         """The first scene file of the folder that loads and is small enough to load at
         start (a larger one is offered in the picker, loaded when picked), else a generated
         one; at most :data:`FIRST_SCENE_TRIES` files are tried."""
-        for name in list_files(self.scenes_dir, SCENE_SUFFIXES)[:FIRST_SCENE_TRIES]:
+        for name in list_scene_files(self.scenes_dir)[:FIRST_SCENE_TRIES]:
             path = self.scenes_dir / name
             try:
                 size = path.stat().st_size
@@ -490,6 +490,7 @@ class ClientView(GuiPanels, EditActions, RecordingActions):
             same = (job.step, job.selected) == (d, self.selected)
             self.drawer.draw_frame(job.frame if same else self._frame(d))
             self._show_agent()
+            self.show_time()
             self._draw_table(job)
         self.draws += 1
         if self.status.content == "Starting...":
@@ -521,7 +522,20 @@ class ClientView(GuiPanels, EditActions, RecordingActions):
             with self.client.atomic():
                 self.drawer.draw_frame(frame)
                 self._show_agent()
+                self.show_time()
         self.client.flush()
+
+    def show_time(self) -> None:
+        """The window start and the shown rollout step in steps and seconds, under the
+        sliders ("window t = 35 (3.5 s) · rollout step 3 / 8 (+1.5 s)")."""
+        t, dt = self.session.t, float(self.session.scene.meta.dt)
+        text = f"window t = {t} ({t * dt:.1f} s)"
+        view = next(iter(self.views.values()), None)
+        if view is not None:
+            d = int(self.step_slider.value)
+            text += (f" · rollout step {d} / {max(int(self.step_slider.max), 0)} "
+                     f"(+{d * view.dt:.1f} s)")
+        self.time_md.content = text
 
     def _show_agent(self) -> None:
         sel = self.selected

@@ -23,11 +23,9 @@ app = typer.Typer(
     add_completion=False,
 )
 
-SETUP_HELP = ("A planner setup, repeatable; comma-separated tokens: 'default' (planners from "
-              "the behaviour categories), 'selector' (the RL selector's choice), 'planner=K' "
-              "(every reactive agent drives with planner_K, pool id K), 'scorer' (the ego "
-              "mode from the mode scorer), 'sample' (sampled latents), 'log' (background "
-              "from the log).")
+SETUP_HELP = ("A planner setup, repeatable: comma-separated tokens 'default', 'selector', "
+              "'planner=K', 'scorer', 'sample', 'log' (the same setups as the web app's; an "
+              "unknown token is answered with what each one means).")
 
 
 @app.command("versions")
@@ -40,36 +38,6 @@ def versions() -> None:
 
     typer.echo(f"maple {maple.__version__}, rerun-sdk {rerun.__version__}, viser "
                f"{viser.__version__}")
-
-
-def parse_setup(text: str, num_planners: int) -> dict:
-    """A ``--planner`` setup string -> rollout keyword arguments (see SETUP_HELP)."""
-    kw: dict = {"policy": "greedy", "ego_mode": "command", "select_planners": False,
-                "background": "motion", "planner": None}
-    for tok in filter(None, (t.strip() for t in text.split(","))):
-        if tok == "default":
-            pass
-        elif tok == "selector":
-            kw["select_planners"] = True
-        elif tok == "scorer":
-            kw["ego_mode"] = "scorer"
-        elif tok == "sample":
-            kw["policy"] = "sample"
-        elif tok == "log":
-            kw["background"] = "log"
-        elif tok.startswith("planner="):
-            try:
-                k = int(tok.split("=", 1)[1])
-            except ValueError:
-                k = -1
-            if not 1 <= k <= num_planners:
-                raise MapleInputError(f"planner must be 1..{num_planners}, got {tok!r}",
-                                      field="--planner")
-            kw["planner"] = k
-        else:
-            raise MapleInputError(f"unknown token {tok!r} in setup {text!r}; {SETUP_HELP}",
-                                  field="--planner")
-    return kw
 
 
 def _load_scene(spec: str):
@@ -111,7 +79,7 @@ def record(
     from maple.data.dataset import collate
     from maple.data.samples import make_sample, valid_windows
     from maple.rollout import rollout
-    from workbench.rerun_log import RolloutLogger
+    from workbench.rerun.rollout_logger import RolloutLogger
     from workbench.tempfiles import new_temp, replace_temp, write_error
 
     if out.suffix != ".rrd":
@@ -130,8 +98,11 @@ def record(
 
         model, cfg = load_model(checkpoint, trust_config=trust_config)
         data = cfg.sample
+    from workbench.session import parse_setup, rollout_kwargs
+
     setups = planner or ["default", "selector"]
-    parsed = [parse_setup(text, model.num_planners) for text in setups]  # before any file
+    parsed = [rollout_kwargs(parse_setup(text, "model", model.num_planners), model.num_planners)
+              for text in setups]  # before any file
     sc = _load_scene(scene)
     wins = valid_windows(sc, data)
     if not wins:

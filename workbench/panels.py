@@ -9,6 +9,7 @@ place on a rerun (they are made again only when the compared setups' names chang
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +18,7 @@ import viser
 import viser.uplot as uplot
 
 from maple.scene.generator import list_scenario_types
+from maple.scene.io import is_scene_file_name
 from maple.scene.types import AgentType, Behavior, Role
 from workbench.edits import SCENE_SUFFIXES
 from workbench.session import (
@@ -26,6 +28,7 @@ from workbench.session import (
     Setup,
     default_setups,
     reactive_choices,
+    setup_label,
 )
 
 DEFAULT_SCENE = ("HighwayCutIn", 0)
@@ -41,6 +44,22 @@ def list_files(root: Path | None, suffixes: tuple[str, ...]) -> list[str]:
         out += [p for p in root.glob(pattern) if p.is_file() and p.name.endswith(suffixes)
                 and not p.name.startswith(".")]
     return sorted(str(p.relative_to(root)) for p in out)
+
+
+def setup_from_fields(f: dict) -> Setup:
+    """The :class:`Setup` of one setup folder's widgets (``name``, ``source``, ``ego``,
+    ``reactive``, ``background``)."""
+    src = f["source"].value
+    return Setup(str(f["name"].value).strip(), source="expert" if src == "expert" else "model",
+                 model="" if src == "expert" else src, ego=f["ego"].value,
+                 reactive=f["reactive"].value, background=f["background"].value)
+
+
+def list_scene_files(root: Path | None) -> list[str]:
+    """The scene files of :func:`list_files` (``.json`` / ``.json.gz``), without the
+    ``summary.json`` that ``maple scenes generate`` / ``import`` write beside them."""
+    return [name for name in list_files(root, SCENE_SUFFIXES)
+            if is_scene_file_name(Path(name).name)]
 
 
 def _css(rgb: tuple[int, int, int]) -> str:
@@ -79,7 +98,7 @@ class GuiPanels:
         with tabs.add_tab("Scene"):
             self.scene_md = gui.add_markdown("")
             self.scene_file = gui.add_dropdown(
-                "Scene file", ["(none)", *list_files(self.app.scenes_dir, SCENE_SUFFIXES)])
+                "Scene file", ["(none)", *list_scene_files(self.app.scenes_dir)])
             gui.add_button("Load scene").on_click(self.queued(self.load_file, "scene"))
             self.gen_type = gui.add_dropdown("Scenario type", list_scenario_types(),
                                              initial_value=DEFAULT_SCENE[0])
@@ -90,6 +109,7 @@ class GuiPanels:
             self.step_slider = gui.add_slider("Rollout step", 0, 1, 1, 0)
             self.step_slider.on_update(self.guarded(self.draw_frame))
             self.play = gui.add_checkbox("Play", False)
+            self.time_md = gui.add_markdown("")
         with tabs.add_tab("Edit"):
             self.agent = gui.add_dropdown("Agent", ["(none)"])
             self.agent.on_update(self.guarded(self._agent_changed))
@@ -122,10 +142,11 @@ class GuiPanels:
             sources = ["expert", *self.app.models]
             nplan = max(m.num_planners for m in self.app.models.values())
             initial = default_setups(self.app.models)
+            multi = len(self.app.models) > 1
             for i in range(MAX_SETUPS):
                 s = initial[i] if i < len(initial) else Setup(
-                    f"setup{i + 1}", model=next(iter(self.app.models)),
-                    reactive=f"planner={i}")
+                    "", model=next(iter(self.app.models)), reactive=f"planner={i}")
+                s = dataclasses.replace(s, name=s.name or setup_label(s, multi))
                 with gui.add_folder(f"Setup {i + 1}", expand_by_default=i < 2) as folder:
                     f = {"folder": folder,
                          "name": gui.add_text("name", s.name),
@@ -135,7 +156,10 @@ class GuiPanels:
                          "reactive": gui.add_dropdown("reactive", reactive_choices(nplan),
                                                       initial_value=s.reactive),
                          "background": gui.add_dropdown("background", list(BACKGROUND_CHOICES),
-                                                        initial_value=s.background)}
+                                                        initial_value=s.background),
+                         "auto": s.name}
+                for key in ("source", "ego", "reactive", "background"):
+                    f[key].on_update(self._auto_name(f, multi))
                 self.setup_fields.append(f)
             gui.add_button("Apply setups").on_click(self.queued(self.apply_setups, "setups"))
             self.n_setups.on_update(lambda _e: self._show_setups())
@@ -156,6 +180,16 @@ class GuiPanels:
             self.export_name = gui.add_text("Export as", "comparison.rrd")
             gui.add_button("Export comparison (.rrd)").on_click(self.queued(self.export,
                                                                              "export"))
+
+    def _auto_name(self, f: dict, multi: bool):
+        """A setup field's callback: a name still equal to the settings' default name follows
+        the settings ("planner=2, scorer"); a name the user typed stays."""
+        def cb(_event: Any = None) -> None:
+            new = setup_label(setup_from_fields(f), multi)
+            if str(f["name"].value).strip() == f["auto"]:
+                f["name"].value = new
+            f["auto"] = new
+        return cb
 
     def _show_setups(self) -> None:
         for i, f in enumerate(self.setup_fields):
@@ -212,4 +246,5 @@ class ComparePlots:
                 self.created += 1
 
 
-__all__ = ["ComparePlots", "DEFAULT_SCENE", "GuiPanels", "SETUP_RGB", "list_files"]
+__all__ = ["ComparePlots", "DEFAULT_SCENE", "GuiPanels", "SETUP_RGB", "list_files",
+           "list_scene_files"]

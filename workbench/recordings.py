@@ -1,4 +1,4 @@
-"""Reading Rerun recordings of :mod:`workbench.rerun_log` back into arrays.
+"""Reading Rerun recordings of :mod:`workbench.rerun` back into arrays.
 
 :func:`read_recording` loads a ``.rrd`` file through ``rerun.chunk.RrdReader`` (rerun-sdk 0.41;
 ``rerun.dataframe`` no longer exists) into a :class:`RecordingData`: the maps, one
@@ -7,16 +7,12 @@ loss / metric series. A file without footer (the writer was killed) is read by a
 scan; one whose last message was cut off mid-write is read up to its last complete message.
 :func:`list_entities` lists the entity paths; :func:`check_complete` refuses a file cut off
 inside a message; :func:`read_sim_recording` reads the routes of a
-:class:`~workbench.rerun_log.SimLogger` (closed-loop simulator) recording. Bad files raise
+:class:`~workbench.rerun.sim_logger.SimLogger` (closed-loop simulator) recording. Bad files raise
 :class:`~maple.errors.MapleInputError` naming the file.
 """
 
 from __future__ import annotations
 
-import struct
-import tempfile
-import warnings
-from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,15 +20,22 @@ from typing import Any
 import numpy as np
 
 from maple.errors import MapleInputError
-from workbench.rerun_log import MAP_KINDS, REWARD_TERMS, ROUTE_METRICS, STEP_TERMS, reward_path
-
-_SKIP = ("rerun.controls.RowId", "log_time")
+from workbench.rerun.rrd import check_complete, chunk_tables, list_entities, read_chunks
+from workbench.rerun.schema import (
+    MAP_KINDS,
+    REWARD_TERMS,
+    ROUTE_METRICS,
+    STEP_TERMS,
+    reward_path,
+    step_reward_path,
+    ttc_path,
+)
 
 
 @dataclass
 class MapData:
     """A scene's static map: ``polylines[kind]`` (P, 2) world arrays for kind in
-    :data:`~workbench.rerun_log.MAP_KINDS`; ``offset`` (2,) its layout translation."""
+    :data:`~workbench.rerun.schema.MAP_KINDS`; ``offset`` (2,) its layout translation."""
 
     scene: str
     offset: np.ndarray
@@ -57,7 +60,7 @@ class TraceData:
     was logged: invalid or padding); ``planner`` (G, Nc) pool ids (-1 padding) with
     ``planner_name`` (G, Nc) names ("" padding); ``ttc`` (G, R, A) seconds, clipped as logged
     (NaN invalid); ``min_ttc`` (G, R); ``rewards[term]`` (G,) for
-    :data:`~workbench.rerun_log.REWARD_TERMS` plus ``vehicle_agent`` (G, Nc); ``step_rewards
+    :data:`~workbench.rerun.schema.REWARD_TERMS` plus ``vehicle_agent`` (G, Nc); ``step_rewards
     [term]`` (G, Nc, T); ``collisions`` the collision events; ``sim_time`` (R,) or None.
     """
 
@@ -117,130 +120,6 @@ class RecordingData:
                     prefix is None or t.prefix == prefix):
                 return t
         raise KeyError(f"no trace at train_step {train_step} with prefix {prefix!r}")
-
-
-# ------------------------------------------------------------------------------------------
-# file access
-
-
-def _complete_prefix(path: Path) -> int | None:
-    """Byte length of the leading complete messages of an .rrd stream (None: not an rrd)."""
-    data = path.read_bytes()
-    if len(data) < 12 or data[:4] != b"RRF2":
-        return None
-    off = 12
-    while off + 16 <= len(data):
-        kind, length = struct.unpack_from("<QQ", data, off)
-        if kind == 0 or off + 16 + length > len(data):
-            break
-        off += 16 + length
-    return off
-
-
-FOOTER_MAGIC = b"RRF2FOOT"
-_TRAILER = 32  # after the end message: footer offset, length, checksum, magic, version
-
-
-def check_complete(path: str | Path) -> None:
-    """Raises :class:`MapleInputError` unless ``path`` is a whole ``.rrd`` stream: every
-    message complete, and where the end-of-stream message is present, the footer after it.
-    A writer killed between messages leaves a file without end message that passes (it holds
-    every message it wrote); a file cut inside a message or its footer (a copy cut short, a
-    disk that filled up) does not. Reads only the message headers."""
-    path = Path(path)
-    try:
-        size = path.stat().st_size
-        with path.open("rb") as f:
-            head = f.read(12)
-            if len(head) < 12 or head[:4] != b"RRF2":
-                raise MapleInputError("not a Rerun recording (no RRF2 header)", source=path)
-            off = 12
-            while off < size:
-                f.seek(off)
-                hdr = f.read(16)
-                if len(hdr) < 16:
-                    break
-                kind, length = struct.unpack("<QQ", hdr)
-                end = off + 16 + length
-                if end > size:
-                    break
-                if kind == 0:  # end of stream: the footer follows
-                    f.seek(end)
-                    tail = f.read(_TRAILER)
-                    if len(tail) == _TRAILER and tail[-12:-4] == FOOTER_MAGIC:
-                        off = end + _TRAILER
-                        if off < size:  # a second stream appended
-                            f.seek(off)
-                            if f.read(4) != b"RRF2":
-                                break
-                            off += 12
-                        continue
-                    break
-                off = end
-            else:
-                return
-    except OSError as err:
-        raise MapleInputError(f"cannot read it: {err.strerror or err}", source=path) from None
-    raise MapleInputError(f"truncated: the recording is cut off at byte {size} inside the "
-                          f"message at byte {off} (an incomplete copy or a full disk?)",
-                          source=path)
-
-
-def _chunks(path: Path, store: str = "recording") -> tuple[Any, list]:
-    """(store entry, chunks) of the first recording (or blueprint) store of ``path``."""
-    import rerun.chunk as rc
-
-    def read(p: Path) -> tuple[Any, list]:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # "no footer/manifest": a killed writer
-            reader = rc.RrdReader(str(p))
-            entries = reader.recordings() if store == "recording" else reader.blueprints()
-            if not entries:
-                return None, []
-            return entries[0], reader.stream(store=entries[0]).to_chunks()
-
-    if not path.exists():
-        raise MapleInputError("no such recording file", source=path)
-    if not path.is_file():
-        raise MapleInputError("not a file", source=path)
-    try:
-        return read(path)
-    except Exception as err:  # noqa: BLE001 - rerun raises RuntimeError / ValueError
-        first = err
-    # a message cut off mid-write (the writer was killed): read the complete ones
-    n = _complete_prefix(path)
-    if n and n > 12 and n < path.stat().st_size:
-        with tempfile.TemporaryDirectory() as tmp:
-            cut = Path(tmp) / "cut.rrd"
-            cut.write_bytes(path.read_bytes()[:n])
-            try:
-                return read(cut)
-            except Exception:  # noqa: BLE001
-                pass
-    raise MapleInputError(f"not a readable Rerun recording ({first})", source=path) from None
-
-
-def _table(chunks: list) -> dict[str, dict[str, list]]:
-    """entity path (without the leading '/') -> column name -> values (rows of all chunks;
-    ``__static`` tells static rows; a column a chunk lacks holds None there)."""
-    parts: dict[str, list[tuple[dict[str, list], int]]] = defaultdict(list)
-    for ch in chunks:
-        rb = ch.to_record_batch()
-        cols = {n: rb.column(n).to_pylist() for n in rb.schema.names if n not in _SKIP}
-        cols["__static"] = [bool(ch.is_static)] * rb.num_rows
-        parts[str(ch.entity_path).lstrip("/")].append((cols, rb.num_rows))
-    out: dict[str, dict[str, list]] = {}
-    for ent, pieces in parts.items():
-        names = {n for cols, _ in pieces for n in cols}
-        out[ent] = {n: [v for cols, rows in pieces for v in cols.get(n, [None] * rows)]
-                    for n in names}
-    return out
-
-
-def list_entities(path: str | Path, *, blueprint: bool = False) -> list[str]:
-    """Sorted entity paths of the recording in ``path`` (``blueprint``: of its blueprint)."""
-    _, chunks = _chunks(Path(path), "blueprint" if blueprint else "recording")
-    return sorted({str(ch.entity_path).lstrip("/") for ch in chunks})
 
 
 # ------------------------------------------------------------------------------------------
@@ -306,8 +185,8 @@ def _decode_trace(tables: dict, meta_ent: str, row: int) -> TraceData:
             half = tab.get("Boxes3D:half_sizes")
             if half is not None and half[i] is not None:
                 size[slot] = 2 * np.asarray(half[i], dtype=np.float64).reshape(-1, 3)[:, :2]
-        for ent, out in ((f"plots/ttc/{key}/group_{q}", ttc[q]),
-                         (f"plots/ttc_min/{key}/group_{q}", min_ttc[q])):
+        for ent, out in ((ttc_path(key, q), ttc[q]),
+                         (ttc_path(key, q, minimum=True), min_ttc[q])):
             tab = tables.get(ent)
             if tab is None:
                 continue
@@ -333,7 +212,7 @@ def _decode_trace(tables: dict, meta_ent: str, row: int) -> TraceData:
         for term in STEP_TERMS:
             arr = np.full((G, nc, R - 1), np.nan)
             for q in range(G):
-                tab = tables.get(f"plots/reward_step/{key}/{term}/group_{q}")
+                tab = tables.get(step_reward_path(key, term, q))
                 if tab is None:
                     continue
                 rows = [i for i in _rows(tab) if not tab["__static"][i]]
@@ -379,14 +258,14 @@ def _series(tables: dict, root: str) -> dict[str, tuple[np.ndarray, np.ndarray]]
 
 
 def read_recording(path: str | Path) -> RecordingData:
-    """Load a recording written by :class:`workbench.rerun_log.RolloutLogger`."""
+    """Load a recording written by :class:`workbench.rerun.rollout_logger.RolloutLogger`."""
     path = Path(path)
-    entry, chunks = _chunks(path)
+    entry, chunks = read_chunks(path)
     if entry is None:
         raise MapleInputError("the file holds no recording", source=path)
     try:
-        _, bp = _chunks(path, "blueprint")
-        tables = _table(chunks)
+        _, bp = read_chunks(path, "blueprint")
+        tables = chunk_tables(chunks)
         maps: dict[str, MapData] = {}
         for ent in list(tables):
             found = _read_map(tables, ent)
@@ -414,7 +293,7 @@ def read_recording(path: str | Path) -> RecordingData:
 
 
 # ------------------------------------------------------------------------------------------
-# closed-loop simulator recordings (workbench.rerun_log.SimLogger)
+# closed-loop simulator recordings (workbench.rerun.sim_logger.SimLogger)
 
 
 @dataclass
@@ -431,7 +310,7 @@ class SimEventData:
 
 @dataclass
 class SimRouteData:
-    """One route of a :class:`~workbench.rerun_log.SimLogger` recording. Axis order: T logged
+    """One route of a :class:`~workbench.rerun.sim_logger.SimLogger` recording. Axis order: T logged
     steps, A agents (the scene's agent order), P plan points. World frame.
 
     ``time`` (T,) seconds (the ``sim_time`` timeline) and ``step`` (T,) simulator steps;
@@ -440,7 +319,7 @@ class SimRouteData:
     width]; ``plan`` (T, P, 2) the ego's plan (NaN-padded; all NaN before the first plan);
     ``speed`` (T,) ego speed (m/s); ``progress`` (T,) metres along the route; ``route`` (N, 2)
     the route polyline; ``events`` the infractions in time order; ``metrics`` the final
-    :data:`~workbench.rerun_log.ROUTE_METRICS`; ``summary`` the markdown summary.
+    :data:`~workbench.rerun.schema.ROUTE_METRICS`; ``summary`` the markdown summary.
     """
 
     key: str
@@ -549,14 +428,14 @@ def _decode_route(tables: dict, meta: dict[str, Any]) -> SimRouteData:
 
 def read_sim_recording(path: str | Path) -> list[SimRouteData]:
     """The routes (ordered by their ``route`` index) of a recording written by
-    :class:`workbench.rerun_log.SimLogger`; a route whose ``end_route`` never ran (a killed
+    :class:`workbench.rerun.sim_logger.SimLogger`; a route whose ``end_route`` never ran (a killed
     writer) is absent. Bad files raise :class:`~maple.errors.MapleInputError`."""
     path = Path(path)
-    entry, chunks = _chunks(path)
+    entry, chunks = read_chunks(path)
     if entry is None:
         raise MapleInputError("the file holds no recording", source=path)
     try:
-        tables = _table(chunks)
+        tables = chunk_tables(chunks)
         routes = []
         for ent in sorted(e for e in tables if e.startswith("routes/")):
             tab = tables[ent]
@@ -569,4 +448,4 @@ def read_sim_recording(path: str | Path) -> list[SimRouteData]:
 
 
 __all__ = ["Collision", "MapData", "RecordingData", "SimEventData", "SimRouteData", "TraceData",
-           "list_entities", "read_recording", "read_sim_recording"]
+           "check_complete", "list_entities", "read_recording", "read_sim_recording"]

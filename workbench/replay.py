@@ -18,7 +18,7 @@ from maple.errors import MapleInputError
 from workbench import views
 from workbench.edits import safe_path
 from workbench.panels import list_files
-from workbench.rerun_log import BOX_HEIGHT, ROLE_COLORS
+from workbench.rerun.schema import BOX_HEIGHT, ROLE_COLORS
 from workbench.scene_draw import MAP_STYLE
 from workbench.tempfiles import new_temp, replace_temp, write_error
 
@@ -78,7 +78,7 @@ class RecordingActions:
     def export(self) -> None:
         """Write the current comparison to the recordings folder (through a new temporary
         file beside it, :mod:`workbench.tempfiles`) and send the browser a copy."""
-        from workbench.rerun_log import RolloutLogger
+        from workbench.rerun.rollout_logger import RolloutLogger
 
         path = safe_path(self.export_name.value, self.app.recordings_dir, (".rrd",))
         if path.is_dir():

@@ -42,6 +42,11 @@ from workbench.edits import Edit, EditHistory
 REACTIVE_CHOICES = ("default", "selector")
 EGO_CHOICES = ("command", "scorer")
 BACKGROUND_CHOICES = ("motion", "log")
+POLICY_CHOICES = ("greedy", "sample")
+SETUP_HELP = ("A planner setup: comma-separated tokens: 'default' (planners from the behaviour "
+              "categories), 'selector' (the RL selector's choice), 'planner=K' (every reactive "
+              "agent drives with planner_K, pool id K), 'scorer' (the ego mode from the mode "
+              "scorer), 'sample' (sampled latents), 'log' (background from the log).")
 SOURCES = ("model", "expert")
 MAX_SETUPS = 4
 
@@ -97,6 +102,7 @@ class Setup:
     ego: str = "command"
     reactive: str = "default"
     background: str = "motion"
+    policy: str = "greedy"
 
     def check(self, models: Mapping[str, LoadedModel]) -> Setup:
         """Raises :class:`MapleInputError` naming ``setups[<name>].<field>``; returns self."""
@@ -117,8 +123,56 @@ class Setup:
         if self.background not in BACKGROUND_CHOICES:
             raise MapleInputError(f"background must be one of {BACKGROUND_CHOICES}, got "
                                   f"{self.background!r}", field=where + ".background")
+        if self.policy not in POLICY_CHOICES:
+            raise MapleInputError(f"policy must be one of {POLICY_CHOICES}, got "
+                                  f"{self.policy!r}", field=where + ".policy")
         reactive_planner(self.reactive, models[self.model].num_planners, where + ".reactive")
         return self
+
+
+def parse_setup(text: str, model: str, num_planners: int, field: str = "--planner") -> Setup:
+    """A setup written as comma-separated tokens (:data:`SETUP_HELP`; ``record --planner``) ->
+    a checked :class:`Setup` of model ``model`` named after the tokens. The one parser of
+    setups: the page's fields and these tokens build the same :class:`Setup`."""
+    kw: dict[str, str] = {}
+    for tok in filter(None, (t.strip() for t in str(text).split(","))):
+        if tok == "default":
+            kw.setdefault("reactive", "default")
+        elif tok == "selector" or tok.startswith("planner="):
+            reactive_planner(tok, num_planners, field)
+            kw["reactive"] = tok
+        elif tok == "scorer":
+            kw["ego"] = "scorer"
+        elif tok == "sample":
+            kw["policy"] = "sample"
+        elif tok == "log":
+            kw["background"] = "log"
+        else:
+            raise MapleInputError(f"unknown token {tok!r} in setup {text!r}; {SETUP_HELP}",
+                                  field=field)
+    return Setup(str(text).strip() or "default", model=model, **kw)
+
+
+def setup_label(setup: Setup, with_model: bool = False) -> str:
+    """A setup's default name from its settings, in :func:`parse_setup`'s tokens ("planner=2,
+    scorer", "selector, log", "default"; "expert" for the logged tracks), the model first with
+    ``with_model`` (several models loaded)."""
+    if setup.source == "expert":
+        return "expert"
+    toks = [setup.reactive]
+    toks += ["scorer"] if setup.ego == "scorer" else []
+    toks += ["log"] if setup.background == "log" else []
+    toks += ["sample"] if setup.policy == "sample" else []
+    label = ", ".join(toks)
+    return f"{setup.model}: {label}" if with_model else label
+
+
+def rollout_kwargs(setup: Setup, num_planners: int) -> dict:
+    """The :func:`maple.rollout.rollout` keywords of a one-member model ``setup`` (the
+    planner override as ``planner``: a pool id or None)."""
+    return {"policy": setup.policy, "ego_mode": "scorer" if setup.ego == "scorer" else "command",
+            "select_planners": setup.reactive == "selector", "background": setup.background,
+            "planner": reactive_planner(setup.reactive, num_planners)}
 
 
 def reactive_planner(text: str, num_planners: int, field: str = "reactive") -> int | None:
@@ -144,7 +198,8 @@ def reactive_choices(num_planners: int) -> list[str]:
 def default_setups(models: Mapping[str, LoadedModel]) -> list[Setup]:
     """Two setups of the first model: behaviour planners as assigned, and the RL selector."""
     first = next(iter(models))
-    return [Setup("default", model=first), Setup("selector", model=first, reactive="selector")]
+    return [Setup(setup_label(s, len(models) > 1), model=first, reactive=s.reactive)
+            for s in (Setup("", model=first), Setup("", model=first, reactive="selector"))]
 
 
 # ------------------------------------------------------------------------------------------
@@ -152,12 +207,13 @@ def default_setups(models: Mapping[str, LoadedModel]) -> list[Setup]:
 
 
 def _key(s: Setup) -> tuple:
-    return (s.model, s.background)
+    return (s.model, s.background, s.policy)
 
 
 def run_setups(scene: Scene, t: int, setups: Sequence[Setup], models: Mapping[str, LoadedModel],
                reward_config: RewardConfig | None = None) -> dict[str, RolloutTrace]:
-    """The greedy rollout of ``scene``'s window at step ``t`` under each setup (name -> trace,
+    """The rollout (greedy unless a setup samples) of ``scene``'s window at step ``t`` under
+    each setup (name -> trace,
     one sample, one group member each, in ``setups`` order). Model setups with the same model
     and flags share one batched call; the expert trace is built on the first model's sample
     configuration (or the default one)."""
@@ -183,7 +239,7 @@ def run_setups(scene: Scene, t: int, setups: Sequence[Setup], models: Mapping[st
         if s.source == "model":
             groups.setdefault(_key(s), []).append(s)
     with torch.inference_mode(), MODEL_COMPUTE:
-        for (mname, background), members in groups.items():
+        for (mname, background, policy), members in groups.items():
             lm = models[mname]
             batch = batch_for(mname, lm.sample)
             G = len(members)
@@ -194,7 +250,7 @@ def run_setups(scene: Scene, t: int, setups: Sequence[Setup], models: Mapping[st
                     po[g] = k
             scorer = torch.tensor([s.ego == "scorer" for s in members])
             select = torch.tensor([s.reactive == "selector" for s in members])
-            tr = rollout(lm.model, batch, group_size=G, policy="greedy", background=background,
+            tr = rollout(lm.model, batch, group_size=G, policy=policy, background=background,
                          ego_mode=scorer, select_planners=select, planner_override=po,
                          reward_config=rc, aux=False)  # the app draws no perception head
             for g, s in enumerate(members):

@@ -2,7 +2,7 @@
 
 The viser glue only hands these arrays to scene handles. Coordinates are the world frame of
 the scene (metres, z up, z = 0 on the ground); line strips are lists of (N, 3) float32 arrays,
-colours uint8 RGB. Traces are read through :func:`workbench.rerun_log.sample_view`.
+colours uint8 RGB. Traces are read through :func:`workbench.sample_view.sample_view`.
 """
 
 from __future__ import annotations
@@ -16,7 +16,8 @@ import numpy as np
 
 from maple.rewards import RewardConfig
 from maple.scene.types import LightState, Scene
-from workbench.rerun_log import BOX_HEIGHT, ROLE_COLORS, ROLES, SampleView, sample_view
+from workbench.rerun.schema import BOX_HEIGHT, ROLE_COLORS, ROLES
+from workbench.sample_view import SampleView, sample_view
 
 MAP_ARRAY_KINDS: tuple[str, ...] = ("centerlines", "boundaries", "road_edges", "crosswalks",
                                     "stop_lines")
@@ -73,7 +74,7 @@ def agent_boxes(view: SampleView, step: int, member: int = 0) -> dict[str, Any]:
 
     ``slots`` (n,) int agent slots; ``ids`` list of agent ids; ``centers`` (n, 3) float32 (z at
     half the box height); ``yaws`` (n,) float32; ``sizes`` (n, 3) float32 [length, width,
-    height]; ``roles`` list of :data:`~workbench.rerun_log.ROLES` names; ``rgb`` (n, 3) uint8 by
+    height]; ``roles`` list of :data:`~workbench.rerun.schema.ROLES` names; ``rgb`` (n, 3) uint8 by
     role; ``labels`` list (controlled agents: ``<id> [<planner>]``); ``ttc`` (n,) float32 s
     (inf: none); ``collision`` (n,) bool.
     """
@@ -137,7 +138,7 @@ def _as_view(trace: Any, sample: int) -> SampleView:
 def comparison_table(traces: Mapping[str, Any], sample: int = 0, member: int = 0,
                      reward_config: RewardConfig | None = None) -> list[dict[str, Any]]:
     """One row per setup (``traces``: setup name -> :class:`~maple.rollout.RolloutTrace`, or
-    its :func:`~workbench.rerun_log.sample_view` of sample ``sample``, which saves computing
+    its :func:`~workbench.sample_view.sample_view` of sample ``sample``, which saves computing
     it again) for sample ``sample``, group member ``member``. Keys:
 
     ``setup``; ``collisions`` number of agents in a collision at some frame 1..T;

@@ -155,9 +155,26 @@ def load_observer(spec: str, **kwargs: Any) -> TrainObserver:
     A malformed spec, a module that does not import, a missing name or a result that is not an
     observer raises :class:`MapleInputError`.
     """
+    observer = build_from_spec(spec, "workbench.rerun.observer:RerunObserver", **kwargs)
+    if not isinstance(observer, TrainObserver):
+        raise MapleInputError(
+            "the result lacks on_start / on_trace / on_metrics / on_end",
+            source="observer",
+            field=spec,
+        )
+    return observer
+
+
+def build_from_spec(spec: str, example: str, **kwargs: Any) -> Any:
+    """Import ``"package.module:Name"`` and return ``Name(**kwargs)`` (a class or a factory);
+    the observer loaders check what they get (``example``: a valid spec, for the error).
+
+    A malformed spec, a module that does not import, a missing name or a failed call raises
+    :class:`MapleInputError`.
+    """
     if not isinstance(spec, str) or not _SPEC.match(spec):
         raise MapleInputError(
-            "expected 'package.module:Name' (e.g. 'workbench.rerun_log:RerunObserver')",
+            f"expected 'package.module:Name' (e.g. {example!r})",
             source="observer",
             field=str(spec),
         )
@@ -180,18 +197,11 @@ def load_observer(spec: str, **kwargs: Any) -> TrainObserver:
             f"{attr_path!r} is not a class or factory", source="observer", field=spec
         )
     try:
-        observer = target(**kwargs)
+        return target(**kwargs)
     except TypeError as e:
         raise MapleInputError(
             f"cannot create the observer ({e})", source="observer", field=spec
         ) from None
-    if not isinstance(observer, TrainObserver):
-        raise MapleInputError(
-            "the result lacks on_start / on_trace / on_metrics / on_end",
-            source="observer",
-            field=spec,
-        )
-    return observer
 
 
 def wants_trace(step: int, every: int) -> bool:

@@ -39,7 +39,7 @@ def test_a_resumed_run_id_names_its_first_step(tmp_path):
 
 
 def test_the_rerun_recording_of_a_resumed_run_says_where_it_starts(tmp_path):
-    from workbench.rerun_log import RerunObserver
+    from workbench.rerun.observer import RerunObserver
 
     rec = tmp_path / "rec"
     _run(tmp_path / "run", 4, RerunObserver(out_dir=rec), False)

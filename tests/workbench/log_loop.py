@@ -6,7 +6,7 @@ import sys
 
 import torch
 
-from workbench.rerun_log import RolloutLogger
+from workbench.rerun.rollout_logger import RolloutLogger
 
 if __name__ == "__main__":
     trace = torch.load(sys.argv[1], weights_only=False)

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import time
 import urllib.request
@@ -81,6 +82,15 @@ def test_list_files_stays_in_folder(tmp_path):
     assert list_files(tmp_path, (".json", ".json.gz")) == ["a.json", "sub/b.json.gz"]
 
 
+def test_the_scene_picker_lists_scene_files_only(tmp_path):
+    from workbench.panels import list_scene_files
+
+    for name in ("a.json", "summary.json", "sub/b.json.gz", "sub/summary.json", "c.txt"):
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text("{}")
+    assert list_scene_files(tmp_path) == ["a.json", "sub/b.json.gz"]
+
+
 @pytest.fixture(scope="module")
 def browser():
     exe = chromium_path()
@@ -146,6 +156,11 @@ def test_browser_edit_rerun_compare(browser, app):
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     page, view = open_page(browser, app, 1)
     assert "untrained model" in page.content()
+    # under the sliders: the window start and the shown rollout step in steps and seconds
+    t_text = page.get_by_text("· rollout step").first
+    t_text.wait_for(timeout=30_000)
+    assert re.search(r"window t = \d+ \(\d+\.\d s\) · rollout step \d+ / \d+ \(\+\d+\.\d s\)",
+                     t_text.inner_text()), t_text.inner_text()
     page.get_by_role("tab", name="Compare").click()
     table = page.locator("table").first
     table.wait_for(timeout=30_000)

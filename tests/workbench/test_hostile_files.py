@@ -18,7 +18,7 @@ from maple.errors import MapleInputError
 from workbench.action_queue import ActionQueue
 from workbench.edits import safe_path
 from workbench.recordings import check_complete, read_recording
-from workbench.rerun_log import RolloutLogger
+from workbench.rerun.rollout_logger import RolloutLogger
 from workbench.tempfiles import new_temp
 
 BIN = Path(sys.executable).parent

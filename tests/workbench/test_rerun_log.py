@@ -16,7 +16,9 @@ import torch
 from maple.errors import MapleInputError
 from maple.train.hooks import RunInfo, TraceInfo, TrainObserver
 from workbench.recordings import list_entities, read_recording
-from workbench.rerun_log import REWARD_TERMS, STEP_TERMS, RerunObserver, RolloutLogger
+from workbench.rerun.observer import RerunObserver
+from workbench.rerun.rollout_logger import RolloutLogger
+from workbench.rerun.schema import REWARD_TERMS, STEP_TERMS
 
 ROOT = Path(__file__).resolve().parents[2]
 RERUN = Path(sys.executable).parent / "rerun"
@@ -128,7 +130,8 @@ def test_rrd_verify_and_blueprint(recording):
     bp = list_entities(path, blueprint=True)
     assert "viewport" in bp and sum(e.startswith("view/") for e in bp) >= 5
     ents = list_entities(path)
-    for want in ("world", "events/collisions", "tables/planners", "tables/rl/planners",
+    for want in ("world", "events/collisions", "tables/step_000007/planners",
+                 "tables/rl/step_000007/planners",
                  "plots/reward/total/group_0", "plots/ttc/step_000007/group_1", "losses/sft"):
         assert want in ents
 

@@ -181,3 +181,37 @@ def test_window_start(scene, models):
     assert s.t == wins[-1]
     with pytest.raises(MapleInputError, match="window start"):
         s.set_t(10_000)
+
+
+def test_parse_setup_builds_the_pages_setups_from_tokens():
+    from maple.errors import MapleInputError
+    from workbench.session import Setup, parse_setup, rollout_kwargs
+
+    s = parse_setup("planner=2, scorer,log", "m", 8)
+    assert s == Setup("planner=2, scorer,log", model="m", ego="scorer", reactive="planner=2",
+                      background="log")
+    assert rollout_kwargs(s, 8) == {"policy": "greedy", "ego_mode": "scorer",
+                                    "select_planners": False, "background": "log", "planner": 2}
+    sel = parse_setup("selector,sample", "m", 8)
+    assert (sel.reactive, sel.policy) == ("selector", "sample")
+    assert rollout_kwargs(sel, 8)["select_planners"] is True
+    assert parse_setup("default", "m", 8) == Setup("default", model="m")
+    with pytest.raises(MapleInputError, match="planner must be 1..8"):
+        parse_setup("planner=9", "m", 8)
+    with pytest.raises(MapleInputError, match="unknown token 'fast'"):
+        parse_setup("default,fast", "m", 8)
+    with pytest.raises(MapleInputError, match="policy"):
+        Setup("x", model="m", policy="beam").check({"m": None})
+
+
+def test_setup_labels_are_parse_setup_tokens():
+    from workbench.session import Setup, parse_setup, setup_label
+
+    s = Setup("", model="m", ego="scorer", reactive="planner=2", background="log")
+    assert setup_label(s) == "planner=2, scorer, log"
+    assert setup_label(s, with_model=True) == "m: planner=2, scorer, log"
+    assert setup_label(Setup("", source="expert")) == "expert"
+    for x in (s, Setup("", model="m", reactive="selector", policy="sample"), Setup("", model="m")):
+        back = parse_setup(setup_label(x), "m", 8)
+        assert (back.ego, back.reactive, back.background, back.policy) == (
+            x.ego, x.reactive, x.background, x.policy)

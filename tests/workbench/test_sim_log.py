@@ -13,7 +13,8 @@ from maple.errors import MapleInputError
 from maple.eval.sim import DT, ConstantVelocityPolicy, run_route
 from maple.scene.generator import generate_scene
 from workbench.recordings import list_entities, read_recording, read_sim_recording
-from workbench.rerun_log import ROUTE_METRICS, SimLogger
+from workbench.rerun.schema import ROUTE_METRICS
+from workbench.rerun.sim_logger import SimLogger
 
 RERUN = Path(sys.executable).parent / "rerun"
 

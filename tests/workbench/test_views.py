@@ -12,7 +12,8 @@ from maple.rollout import rollout
 from maple.scene.types import LightState
 from tests.helpers import tiny_scene
 from tests.model.conftest import tiny_model
-from workbench.rerun_log import ROLE_COLORS, sample_view
+from workbench.rerun.schema import ROLE_COLORS
+from workbench.sample_view import sample_view
 from workbench.views import (
     COLLISION_RGB,
     LOG_COLOR,
