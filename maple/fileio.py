@@ -63,18 +63,7 @@ def atomic_write_text(path: str | Path, text: str, encoding: str = "utf-8") -> P
 def write_temp(final: Path, data: bytes) -> Path:
     """``data`` in a new fsync'd temporary file beside ``final`` (removed again on failure);
     returns its path. Stale temporaries of ``final``'s name are cleaned first."""
-    clean_stale_temporaries(final.parent, final.name)
-    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0)
-    flags |= getattr(os, "O_CLOEXEC", 0)
-    for attempt in range(100):
-        tmp = final.parent / temp_name(final.name)
-        try:
-            fd = os.open(tmp, flags, 0o666)  # the umask applies
-            break
-        except FileExistsError:
-            if attempt == 99:
-                raise
-            # a name taken (by a planted file or link): draw another
+    fd, tmp = _open_temp(final)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
@@ -143,17 +132,24 @@ def new_temp(final: Path) -> Path:
     temporaries of ``final``'s name removed first). Fill it, then :func:`replace_temp`.
     Raises :class:`OSError`."""
     final.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = _open_temp(final)
+    os.close(fd)
+    return tmp
+
+
+def _open_temp(final: Path) -> tuple[int, Path]:
+    """A new temporary file beside ``final``, open for writing: ``O_CREAT | O_EXCL |
+    O_NOFOLLOW`` under a fresh :func:`temp_name` (mode 0666 less the umask), after removing
+    the stale temporaries of ``final``'s name. Raises :class:`OSError`."""
     clean_stale_temporaries(final.parent, final.name)
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0)
     flags |= getattr(os, "O_CLOEXEC", 0)
     for _ in range(100):
         tmp = final.parent / temp_name(final.name)
         try:
-            fd = os.open(tmp, flags, 0o666)  # the umask applies
+            return os.open(tmp, flags, 0o666), tmp  # the umask applies
         except FileExistsError:
             continue  # a name taken (a planted file or link): draw another
-        os.close(fd)
-        return tmp
     raise FileExistsError(f"no free temporary name beside {final}")
 
 

@@ -384,20 +384,12 @@ def _save_with_blueprint(stream: rr.RecordingStream, path: Path, blueprint: rrb.
     :meth:`RolloutLogger.close` then frees it. Falls back to the public call where these
     internals moved (the pin in pyproject keeps them)."""
     from rerun import bindings
-    from rerun.recording_stream import RecordingStream
 
-    try:
-        native = bindings.new_blueprint(application_id=stream.get_application_id(),
-                                        make_default=False, make_thread_default=False,
-                                        default_enabled=True)
-        bp = RecordingStream._from_native(native)
-        log_to = blueprint.to_blueprint()._log_to_stream
-    except AttributeError:  # pragma: no cover - another rerun-sdk minor
+    bp = _blueprint_stream(stream, blueprint)
+    if bp is None:  # pragma: no cover - another rerun-sdk minor
         stream.save(path, default_blueprint=blueprint)
         return
     try:
-        bp.set_time("blueprint", sequence=0)
-        log_to(bp)
         memory = bp.memory_recording()
         bindings.save(path=str(path), default_blueprint=memory.storage,
                       recording=stream.to_native(), write_footer=True)
@@ -409,6 +401,23 @@ def _send_blueprint(stream: rr.RecordingStream, blueprint: rrb.Blueprint) -> Non
     """``stream.send_blueprint(blueprint)`` (active and default), releasing the blueprint's
     stream like :func:`_save_with_blueprint` (the public call leaks the same two threads)."""
     from rerun import bindings
+
+    bp = _blueprint_stream(stream, blueprint)
+    if bp is None:  # pragma: no cover - another rerun-sdk minor
+        stream.send_blueprint(blueprint)
+        return
+    try:
+        bindings.send_blueprint(bp.memory_recording().storage, True, True,
+                                recording=stream.to_native())
+    finally:
+        bp.disconnect()
+
+
+def _blueprint_stream(stream: rr.RecordingStream, blueprint: rrb.Blueprint
+                      ) -> rr.RecordingStream | None:
+    """A new blueprint stream of ``stream``'s application holding ``blueprint`` (the caller
+    disconnects it), or None where rerun-sdk's internals moved (then use the public call)."""
+    from rerun import bindings
     from rerun.recording_stream import RecordingStream
 
     try:
@@ -418,15 +427,15 @@ def _send_blueprint(stream: rr.RecordingStream, blueprint: rrb.Blueprint) -> Non
         bp = RecordingStream._from_native(native)
         log_to = blueprint.to_blueprint()._log_to_stream
     except AttributeError:  # pragma: no cover - another rerun-sdk minor
-        stream.send_blueprint(blueprint)
-        return
+        return None
     try:
         bp.set_time("blueprint", sequence=0)
         log_to(bp)
-        bindings.send_blueprint(bp.memory_recording().storage, True, True,
-                                recording=stream.to_native())
-    finally:
+    except BaseException:
         bp.disconnect()
+        raise
+    return bp
+
 
 
 @dataclass(frozen=True)
