@@ -120,7 +120,7 @@ def settle(view: Any, timeout: float = 120.0) -> None:
             cache = ses._cache
             return cache is not None and cache[0] == ses.version and cache[1] is view.traces
 
-    while time.monotonic() < deadline and (view.pending is not None or not drawn()):
+    while time.monotonic() < deadline and (view.pipeline.pending is not None or not drawn()):
         time.sleep(0.02)
     time.sleep(0.2)
 
@@ -189,7 +189,7 @@ def main() -> None:
         cdp = ctx.new_cdp_session(page) if args.freeze_page else None
         view.session.set_setups(setups)
         view.session.set_t(t)
-        view._changed(camera=True)
+        view.changed(camera=True)
         time.sleep(2.0)
         ctl = view.traces[setups[0].name]
         reactive = [a for a in ctl.agent_ids[0][1: 1 + ctl.num_reactive] if a]
@@ -200,7 +200,7 @@ def main() -> None:
             cdp.send("Page.setWebLifecycleState", {"state": "frozen"})
         # warm-up
         for k in range(3):
-            view.apply_edit(SetSize(aid, base_len + 0.1 * (k + 1), 2.0))
+            view.edit.apply_edit(SetSize(aid, base_len + 0.1 * (k + 1), 2.0))
             time.sleep(0.5)
         settle(view)
         lat, roll = [], []
@@ -210,7 +210,7 @@ def main() -> None:
             n0 = len(view.latencies_ms)
             c0 = counter.snapshot()
             t0 = time.perf_counter()
-            view.apply_edit(SetSize(aid, base_len + 0.05 * (k % 7), 1.9 + 0.02 * (k % 5)))
+            view.edit.apply_edit(SetSize(aid, base_len + 0.05 * (k % 7), 1.9 + 0.02 * (k % 5)))
             parts["apply_ms"].append(1000 * (time.perf_counter() - t0))
             with view.rerun_done:  # block (no polling: a polling thread holds the GIL)
                 view.rerun_done.wait_for(lambda n=n0: len(view.latencies_ms) > n, timeout=60)
@@ -226,11 +226,11 @@ def main() -> None:
             wire["edit_bytes"].append(c1[2] - c0[2])
         # the step slider alone: handle updates, no rollout (set as the page's slider would)
         settle(view)
-        frames = int(view.step_slider.max) + 1
+        frames = int(view.scene_panel.step_slider.max) + 1
         for k in range(args.steps):
             c0 = counter.snapshot()
             t0 = time.perf_counter()
-            view.step_slider.value = (k + 1) % frames  # runs its callback (draw_frame) here
+            view.scene_panel.step_slider.value = (k + 1) % frames  # runs draw_frame here
             view.client.flush()
             wire["step_ms"].append(1000 * (time.perf_counter() - t0))
             time.sleep(min(args.pace, 0.15))

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import viser
 
+from workbench.app.drawing import MAP_STYLE, SceneDrawer, yaw_quaternions
 from workbench.sample_view import sample_view
-from workbench.scene_draw import MAP_STYLE, SceneDrawer, yaw_quaternions
 from workbench.views import focus_box, frame_drawables, map_drawables, setup_offsets
 
 

@@ -8,8 +8,8 @@ did not change. What a redraw does not use is hidden, not removed. The arrays co
 :mod:`workbench.views` (:func:`~workbench.views.frame_drawables`,
 :func:`~workbench.views.map_drawables`).
 
-Not thread-safe: the owner (:class:`workbench.app.ClientView`) calls it under its lock, inside
-``client.atomic()`` so that a redraw reaches the browser as one batch.
+Not thread-safe: the owner (:class:`workbench.app.client.ClientView`) calls it under its
+lock, inside ``client.atomic()`` so that a redraw reaches the browser as one batch.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ MAP_STYLE: dict[str, tuple[tuple[int, int, int], float]] = {
     "road_edges": ((60, 60, 60), 0.2), "crosswalks": ((240, 200, 60), 0.15),
     "stop_lines": ((230, 40, 40), 0.3)}
 """Map kind -> (colour, line thickness)."""
+MAP_COLORS = {kind: rgb for kind, (rgb, _width) in MAP_STYLE.items()}
 LINE_THICKNESS = {"plans": 0.25, "motion": 0.12, "driven": 0.12}
 UNIT_BOX_VERTICES = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5)
                               for z in (-0.5, 0.5)], dtype=np.float32)
@@ -235,5 +236,5 @@ class SceneDrawer:
                 *self.labels.values(), *self.lines.values(), *self.lights.values()]
 
 
-__all__ = ["LINE_THICKNESS", "MAP_STYLE", "PickSet", "SceneDrawer", "UNIT_BOX_FACES",
+__all__ = ["LINE_THICKNESS", "MAP_COLORS", "MAP_STYLE", "PickSet", "SceneDrawer", "UNIT_BOX_FACES",
            "UNIT_BOX_VERTICES", "yaw_quaternions"]

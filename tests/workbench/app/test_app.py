@@ -21,7 +21,7 @@ from workbench.app import WorkbenchApp, is_loopback, list_files
 from workbench.edits import DeleteAgent, SetSize
 from workbench.session import LoadedModel
 
-ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts" / "workbench"
+ARTIFACTS = Path(__file__).resolve().parents[3] / "test-artifacts" / "workbench"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update",
                  "--disable-sync", "--disable-quic"]
@@ -83,7 +83,7 @@ def test_list_files_stays_in_folder(tmp_path):
 
 
 def test_the_scene_picker_lists_scene_files_only(tmp_path):
-    from workbench.panels import list_scene_files
+    from workbench.app import list_scene_files
 
     for name in ("a.json", "summary.json", "sub/b.json.gz", "sub/summary.json", "c.txt"):
         (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
@@ -178,7 +178,7 @@ def test_browser_edit_rerun_compare(browser, app):
     old_len = float(view.session.scene.agents.length[i])
     set_number(page, "length (m)", f"{old_len + 3.0:.1f}")
     set_number(page, "width (m)", "2.8")
-    wait_until(lambda: abs(float(view.f_length.value) - (old_len + 3.0)) < 0.06,
+    wait_until(lambda: abs(float(view.edit.f_length.value) - (old_len + 3.0)) < 0.06,
                what="the length field to reach the server")
     page.get_by_role("button", name="Apply edits").click()
     wait_until(lambda: len(view.session.history.edits) == 1 and view.draws > draws,
@@ -193,7 +193,7 @@ def test_browser_edit_rerun_compare(browser, app):
     # an invalid edit: a message in the page, nothing applied, the server keeps serving
     page.get_by_role("tab", name="Edit").click()
     set_number(page, "width (m)", "-1")
-    wait_until(lambda: float(view.f_width.value) < 0, what="the width field")
+    wait_until(lambda: float(view.edit.f_width.value) < 0, what="the width field")
     page.get_by_role("button", name="Apply edits").click()
     page.get_by_text("Not applied").first.wait_for(timeout=30_000)
     assert f"agents[{aid}].width" in page.content()
@@ -212,8 +212,8 @@ def test_browser_edit_rerun_compare(browser, app):
     j = view.session.scene.agents.ids.index(other)
     t0 = view.session.t
     x0, y0 = view.session.scene.agents.states[j, t0, :2]
-    view.gizmo.position = (float(x0) + 0.5, float(y0), 0.8)
-    view._gizmo_moved()
+    view.edit.gizmo.position = (float(x0) + 0.5, float(y0), 0.8)
+    view.edit.gizmo_moved()
     wait_until(lambda: len(view.session.history.edits) == 2, what="the gizmo move")
     x1, y1 = view.session.scene.agents.states[j, t0, :2]
     assert x1 == pytest.approx(x0 + 0.5, abs=1e-3) and y1 == pytest.approx(y0, abs=1e-3)
@@ -264,13 +264,13 @@ def test_save_export_and_replay(browser, app, tmp_path):
     box = text_box(page, "Save as")
     box.fill("../escape.json")
     box.press("Tab")
-    wait_until(lambda: view.save_name.value == "../escape.json", what="the name")
+    wait_until(lambda: view.edit.save_name.value == "../escape.json", what="the name")
     page.get_by_role("button", name="Save scene JSON").click()
     page.get_by_text("outside the directory").first.wait_for(timeout=30_000)
     assert not (tmp_path / "escape.json").exists()
     box.fill("mine.json")
     box.press("Tab")
-    wait_until(lambda: view.save_name.value == "mine.json", what="the name")
+    wait_until(lambda: view.edit.save_name.value == "mine.json", what="the name")
     page.get_by_role("button", name="Save scene JSON").click()
     wait_until(lambda: (app.scenes_dir / "mine.json").exists(), what="the saved scene")
     assert load_scene(app.scenes_dir / "mine.json").meta.scene_id == \
@@ -296,14 +296,13 @@ def test_save_export_and_replay(browser, app, tmp_path):
 
 
 def test_bad_recording_path_refused(app, models):
+    from workbench.app.replay_panel import ReplayPanel
     from workbench.session import Session
 
-    view = type("V", (), {})()  # only the path check: no client needed
-    view.app = app
-    from workbench.app import ClientView
-
+    panel = ReplayPanel.__new__(ReplayPanel)  # only the path check: no client needed
+    panel.v = SimpleNamespace(app=app)
     with pytest.raises(MapleInputError, match="outside"):
-        ClientView._recording_path(view, "../../etc/passwd.rrd")
+        panel._recording_path("../../etc/passwd.rrd")
     assert Session(models, app.first_scene).run()
 
 
@@ -319,23 +318,24 @@ def test_redraws_reuse_handles_and_a_browser_click_picks(browser, app):
     with view.lock:
         before = {id(h): h for h in d.handles()}
         made, labels = d.created, set(d.labels)
-        plots = (view.plots.ttc, view.plots.reward, view.plots.created)
+        plots = (view.compare.plots.ttc, view.compare.plots.reward, view.compare.plots.created)
     assert plots[0] is not None and plots[1] is not None
     trace = view.traces["default"]
     aid = trace.agent_ids[0][1]
     i = view.session.scene.agents.ids.index(aid)
     new_len = float(view.session.scene.agents.length[i]) + 2.5
     n = view.draws
-    view.apply_edit(SetSize(aid, new_len, 2.7))  # the path of "Apply edits"
+    view.edit.apply_edit(SetSize(aid, new_len, 2.7))  # the path of "Apply edits"
     wait_until(lambda: view.draws > n and view.idle(), what="the edit's redraw")
     page.screenshot(path=str(ARTIFACTS / "after-edit.png"))
-    view.step_slider.value = 3  # as the page's slider: its callback redraws the frame
+    view.scene_panel.step_slider.value = 3  # as the page's slider: its callback redraws the frame
     with view.lock:
         frame = view._frame(3)
         now = {id(h): h for h in d.handles()}
         assert set(before) <= set(now)  # every handle kept
         assert d.created - made == len(set(d.labels) - labels)  # only new labels are made
-        assert (view.plots.ttc, view.plots.reward, view.plots.created) == plots
+        pl = view.compare.plots
+        assert (pl.ttc, pl.reward, pl.created) == plots
         for k, c in enumerate(frame):
             np.testing.assert_allclose(d.boxes[k].batched_positions, c.centers, atol=1e-5)
             assert d.boxes[k].visible
@@ -350,9 +350,9 @@ def test_redraws_reuse_handles_and_a_browser_click_picks(browser, app):
     # a deletion: one box fewer in the same batched mesh; then a click from the browser
     gone = next(a for a in trace.agent_ids[0][trace.num_controlled:] if a)
     n = view.draws
-    view.apply_edit(DeleteAgent(gone))
+    view.edit.apply_edit(DeleteAgent(gone))
     wait_until(lambda: view.draws > n and view.idle(), what="the deletion's redraw")
-    view.step_slider.value = 0
+    view.scene_panel.step_slider.value = 0
     with view.lock:
         ids, centers, _, _ = view.box_sets[0]
         assert gone not in ids and d.boxes[0].batched_positions.shape == (len(ids), 3)
@@ -388,19 +388,19 @@ def test_pipeline_computes_while_a_send_waits_and_draws_the_newest(browser, app)
     aid = view.traces["default"].agent_ids[0][1]
     i = view.session.scene.agents.ids.index(aid)
     base = float(view.session.scene.agents.length[i])
-    draws, lat, comp = view.draws, len(view.latencies_ms), view.computes
+    draws, lat, comp = view.draws, len(view.latencies_ms), view.pipeline.computes
     with view.lock:
-        view.apply_edit(SetSize(aid, base + 1.0, 2.0))  # A
-        wait_until(lambda: view.computes == comp + 1 and view.outbox is None,
+        view.edit.apply_edit(SetSize(aid, base + 1.0, 2.0))  # A
+        wait_until(lambda: view.pipeline.computes == comp + 1 and view.pipeline.outbox is None,
                    what="A computed and taken by the send thread")
         t_b = time.perf_counter()
-        view.apply_edit(SetSize(aid, base + 2.0, 2.0))  # B: computed while A waits
-        wait_until(lambda: view.computes == comp + 2, what="B computed")
+        view.edit.apply_edit(SetSize(aid, base + 2.0, 2.0))  # B: computed while A waits
+        wait_until(lambda: view.pipeline.computes == comp + 2, what="B computed")
         t_c = time.perf_counter()
-        view.apply_edit(SetSize(aid, base + 3.0, 2.0))  # C replaces B
-        wait_until(lambda: view.computes == comp + 3 and view.pending is None,
+        view.edit.apply_edit(SetSize(aid, base + 3.0, 2.0))  # C replaces B
+        wait_until(lambda: view.pipeline.computes == comp + 3 and view.pipeline.pending is None,
                    what="C computed")
-        job = view.outbox
+        job = view.pipeline.outbox
         assert job is not None and view.draws == draws  # nothing sent meanwhile
         assert job.scene.agents.length[i] == pytest.approx(base + 3.0)
         assert t_b <= job.t_request <= t_c  # it serves B's request too
@@ -420,7 +420,7 @@ def test_pipeline_computes_while_a_send_waits_and_draws_the_newest(browser, app)
     # a burst without holding anything: the newest state ends up drawn
     n0 = len(view.latencies_ms)
     for k in range(6):
-        view.apply_edit(SetSize(aid, base + 0.5 * k, 2.0))
+        view.edit.apply_edit(SetSize(aid, base + 0.5 * k, 2.0))
     wait_until(lambda: view.idle() and view.views["default"].size[a, 0] == pytest.approx(
         base + 2.5, abs=1e-4), what="the burst's last state drawn")
     assert 1 <= len(view.latencies_ms) - n0 <= 6
@@ -433,7 +433,7 @@ def test_a_huge_first_scene_file_is_not_loaded_at_start(models, tmp_path, wb_sce
                                                          monkeypatch):
     """The first file of --scenes was loaded at start whatever its size (a huge one blocked
     the server); now one over the bound is only offered in the picker."""
-    import workbench.app as wapp
+    import workbench.app.server as wapp
 
     scenes = tmp_path / "scenes"
     scenes.mkdir()
