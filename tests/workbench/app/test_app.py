@@ -3,9 +3,7 @@
 
 from __future__ import annotations
 
-import os
 import re
-import shutil
 import time
 import urllib.request
 from pathlib import Path
@@ -16,45 +14,16 @@ import pytest
 
 from maple.errors import MapleInputError
 from maple.scene.io import load_scene, save_scene
-from tests.model.conftest import TINY_DATA, tiny_model
+from tests.workbench.app.browser import (
+    ARTIFACTS,
+    open_page,
+    pick,
+    set_number,
+    text_box,
+    wait_until,
+)
 from workbench.app import WorkbenchApp, is_loopback, list_files
 from workbench.edits import DeleteAgent, SetSize
-from workbench.session import LoadedModel
-
-ARTIFACTS = Path(__file__).resolve().parents[3] / "test-artifacts" / "workbench"
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update",
-                 "--disable-sync", "--disable-quic"]
-
-
-def chromium_path() -> str | None:
-    return shutil.which("chromium") or shutil.which("chromium-browser")
-
-
-@pytest.fixture(scope="module")
-def models():
-    return {"tiny": LoadedModel("tiny", tiny_model().eval(), TINY_DATA, False, "test")}
-
-
-@pytest.fixture()
-def app(tmp_path, models, wb_scenes):
-    scenes = tmp_path / "scenes"
-    scenes.mkdir()
-    save_scene(wb_scenes[0], scenes / "first.json.gz")
-    save_scene(wb_scenes[1], scenes / "second.json")
-    wb = WorkbenchApp(models, scenes_dir=scenes, recordings_dir=tmp_path / "recs", port=0)
-    yield wb
-    wb.stop()
-
-
-def wait_until(cond, timeout: float = 30.0, what: str = "condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        got = cond()
-        if got:
-            return got
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def test_serves_http_200_on_loopback(app):
@@ -89,64 +58,6 @@ def test_the_scene_picker_lists_scene_files_only(tmp_path):
         (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / name).write_text("{}")
     assert list_scene_files(tmp_path) == ["a.json", "sub/b.json.gz"]
-
-
-@pytest.fixture(scope="module")
-def browser():
-    exe = chromium_path()
-    if exe is None:
-        if os.environ.get("CI"):
-            pytest.fail("chromium is not installed: .ci/run installs Debian's chromium package")
-        pytest.skip("Debian's chromium package is not installed (apt-get install chromium)")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS, headless=True)
-        yield b
-        b.close()
-
-
-_CONTEXTS: list = []
-
-
-@pytest.fixture(autouse=True)
-def _close_pages():
-    """Pages opened by a test are closed after it (a page left open keeps rendering WebGL in
-    software, slowing the next tests on a small machine)."""
-    yield
-    while _CONTEXTS:
-        _CONTEXTS.pop().close()
-
-
-def open_page(browser, app, n: int):
-    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
-    ctx.set_default_timeout(90_000)  # a page rendering WebGL in software on a loaded machine
-    _CONTEXTS.append(ctx)
-    page = ctx.new_page()
-    page.goto(app.url)
-    views = app.wait_for_clients(n, timeout=90)
-    view = next(v for v in views if v.client.client_id == max(app.clients))
-    page.get_by_text("Ready:").wait_for(timeout=60_000)
-    return page, view
-
-
-def pick(page, label: str, option: str) -> None:
-    """Choose ``option`` in the viser dropdown labelled ``label``."""
-    page.get_by_label(label, exact=True).click()
-    page.get_by_role("option", name=option, exact=True).click()
-
-
-def text_box(page, label: str):
-    """The input of viser's text field ``label`` (its label's ``for`` names no element, so it
-    is found through the row holding both)."""
-    return page.locator(f"xpath=//label[normalize-space()='{label}']"
-                        "/ancestor::div[.//input][1]//input").first
-
-
-def set_number(page, label: str, value: str) -> None:
-    box = page.get_by_label(label, exact=True)
-    box.fill(value)
-    box.press("Tab")
 
 
 @pytest.mark.slow

@@ -1,0 +1,61 @@
+"""Helpers that drive the served app from headless Chromium (Playwright) and wait for the
+server's state; the fixtures are in this folder's ``conftest.py``."""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+ARTIFACTS = Path(__file__).resolve().parents[3] / "test-artifacts" / "workbench"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync", "--disable-quic"]
+
+
+def chromium_path() -> str | None:
+    return shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def wait_until(cond, timeout: float = 30.0, what: str = "condition"):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        got = cond()
+        if got:
+            return got
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+CONTEXTS: list = []
+
+
+def open_page(browser, app, n: int):
+    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+    ctx.set_default_timeout(90_000)  # a page rendering WebGL in software on a loaded machine
+    CONTEXTS.append(ctx)
+    page = ctx.new_page()
+    page.goto(app.url)
+    views = app.wait_for_clients(n, timeout=90)
+    view = next(v for v in views if v.client.client_id == max(app.clients))
+    page.get_by_text("Ready:").wait_for(timeout=60_000)
+    return page, view
+
+
+def pick(page, label: str, option: str) -> None:
+    """Choose ``option`` in the viser dropdown labelled ``label``."""
+    page.get_by_label(label, exact=True).click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
+def text_box(page, label: str):
+    """The input of viser's text field ``label`` (its label's ``for`` names no element, so it
+    is found through the row holding both)."""
+    return page.locator(f"xpath=//label[normalize-space()='{label}']"
+                        "/ancestor::div[.//input][1]//input").first
+
+
+def set_number(page, label: str, value: str) -> None:
+    box = page.get_by_label(label, exact=True)
+    box.fill(value)
+    box.press("Tab")
