@@ -91,7 +91,7 @@ class ClientView:
                                    name=f"actions-{client.client_id}")
         self._build_gui()
         self.sync()
-        self._set_camera()
+        self.fit_camera()
 
     def _build_gui(self) -> None:
         """The side panel: the model note, the status line and one tab per panel."""
@@ -199,11 +199,16 @@ class ClientView:
         """The drawn part of the map: around the ego's logged path over the window."""
         return self._focus(self.session.scene, self.session.t)
 
-    def _set_camera(self) -> None:
-        box = self.focus()
+    def fit_camera(self, box: tuple[float, float, float, float] | None = None,
+                   offsets: np.ndarray | None = None) -> None:
+        """Point the camera straight down at ``box`` (world ``(x0, y0, x1, y1)``; None: the
+        live view's :meth:`focus`) repeated at ``offsets`` ((n, 2) copy translations; None:
+        the current setups' layout)."""
+        box = self.focus() if box is None else box
         x0, y0, x1, y1 = box
-        n = len(self.session.setups)
-        off = views.setup_offsets(n, views.box_extent(box))
+        if offsets is None:
+            offsets = views.setup_offsets(len(self.session.setups), views.box_extent(box))
+        off = np.asarray(offsets, np.float64).reshape(-1, 2)
         cx = (x0 + x1) / 2 + off[:, 0].mean()
         cy = (y0 + y1) / 2 + off[:, 1].mean()
         span = max(x1 - x0, y1 - y0) + float(np.ptp(off[:, 0]) + np.ptp(off[:, 1]))
@@ -361,7 +366,7 @@ class ClientView:
         with self.client.atomic():
             self.sync()
             if camera:
-                self._set_camera()
+                self.fit_camera()
 
     def sync(self) -> None:
         """The panels' widgets that show the state (the scene, the window, the agents)."""
