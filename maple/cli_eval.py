@@ -46,6 +46,12 @@ def eval_command(
     ego_mode: Annotated[str, typer.Option(
         "--ego-mode", help="MAPLE's ego planner mode: from the navigation command, or chosen "
                            "by the mode scorer that RL trains.")] = "command",
+    imagine: Annotated[bool, typer.Option(
+        "--imagine", help="At each replan MAPLE also plays its latent rollout (T steps: the "
+        "reactive agents on their planners, the background on the motion head) and compares "
+        "it with what the simulator then did: ADE / FDE per agent, imagined vs actual minimum "
+        "TTC, collisions imagined that did not happen and the other way round (results.json "
+        "and the table's last columns; with --log-rerun the imagined paths too).")] = False,
     commonroad_solutions: Annotated[Path | None, typer.Option(
         "--commonroad-solutions", help="Write each driven ego trajectory of a CommonRoad "
         "planning problem as a CommonRoad solution file in this folder (needs the "
@@ -67,7 +73,7 @@ def eval_command(
         checkpoint = find_checkpoint(checkpoint)  # a run folder: its model.json
         load_model(checkpoint, trust_config=trust_config)  # a clear error here, not per worker
     spec = PolicySpec(policy, str(checkpoint) if checkpoint else None, agents,
-                      replan_hz, ego_mode, trust_config).check()
+                      replan_hz, ego_mode, trust_config, imagine).check()
     out_dir = out or Path("out/eval") / f"{suite.replace(':', '_').replace('/', '_')}-{policy}"
     check_output_dir(out_dir, "--out")  # before the routes run, not after
     routes = get_suite(suite, limit=limit)

@@ -464,9 +464,12 @@ TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
 )
 
 
-def markdown_table(summary_rows: Mapping[str, Mapping[str, float]], digits: int = 2) -> str:
+def markdown_table(summary_rows: Mapping[str, Mapping[str, float]], digits: int = 2,
+                   extra: Sequence[tuple[str, str]] = ()) -> str:
     """A markdown table, one row per method (``{method: summarize(...)}``), in the paper's
-    column order (:data:`TABLE_COLUMNS`); a missing or NaN value prints as ``-``."""
+    column order (:data:`TABLE_COLUMNS`), then the ``extra`` (title, key) columns; a missing
+    or NaN value prints as ``-``."""
+    columns = (*TABLE_COLUMNS, *extra)
 
     def cell(value: float | None) -> str:
         if value is None or math.isnan(value):
@@ -474,10 +477,10 @@ def markdown_table(summary_rows: Mapping[str, Mapping[str, float]], digits: int 
         return f"{value:.{digits}f}"
 
     lines = [
-        "| Method | " + " | ".join(title for title, _ in TABLE_COLUMNS) + " |",
-        "|---|" + "---:|" * len(TABLE_COLUMNS),
+        "| Method | " + " | ".join(title for title, _ in columns) + " |",
+        "|---|" + "---:|" * len(columns),
     ]
     for method, summary in summary_rows.items():
-        cells = [cell(summary.get(key)) for _, key in TABLE_COLUMNS]
+        cells = [cell(summary.get(key)) for _, key in columns]
         lines.append(f"| {method} | " + " | ".join(cells) + " |")
     return "\n".join(lines)

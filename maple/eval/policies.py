@@ -44,6 +44,7 @@ from maple.data.config import SampleConfig
 from maple.data.dataset import collate
 from maple.data.samples import Sample, SceneCache, make_sample
 from maple.data.tokens import IGNORE_INDEX
+from maple.eval.imagine import Imagined, imagined_from_trace
 from maple.eval.sim import Observation
 from maple.geometry.planar import from_frame
 from maple.rollout import EgoMode, rollout
@@ -150,10 +151,16 @@ class MaplePolicy:
     ego mode scorer's argmax (``"scorer"``). After each ``plan`` call, ``last_plan`` (W_m, 2)
     holds the model's own plan in the ego frame and ``last_plan_world`` (W_m + 1, 2) the same
     plan in world coordinates, starting at the ego's position (None before the first call).
+
+    ``imagine``: at each replan also play the scene forward the config's horizon T in latent
+    space (greedy; the reactive agents on their planners, the background on the motion head)
+    and keep it in ``imagined`` (one :class:`~maple.eval.imagine.Imagined` per replan of the
+    current route): the plan followed is the same (frame 0 of that rollout is the horizon-0
+    rollout's step).
     """
 
     def __init__(self, model: MapleModel, sample_config: SampleConfig, *,
-                 ego_mode: EgoMode = "command") -> None:
+                 ego_mode: EgoMode = "command", imagine: bool = False) -> None:
         if ego_mode not in ("command", "scorer"):
             raise ValueError(f"ego_mode must be 'command' or 'scorer', got {ego_mode!r}")
         self.model = model
@@ -162,17 +169,20 @@ class MaplePolicy:
         self.last_plan: np.ndarray | None = None
         self.last_plan_world: np.ndarray | None = None
         self._route: tuple[Scene, SceneCache] | None = None
+        self.imagine = bool(imagine)
+        self.imagined: list[Imagined] = []
+        self._step: tuple[int, float] = (0, 0.0)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, *, device: str | torch.device = "cpu",
-                        ego_mode: EgoMode = "command", trust_config: bool = False
-                        ) -> MaplePolicy:
+                        ego_mode: EgoMode = "command", trust_config: bool = False,
+                        imagine: bool = False) -> MaplePolicy:
         """A policy from a checkpoint (``model.json`` of a run, any stage checkpoint or a run
         folder); ``trust_config``: see :func:`maple.train.trainer.load_model`."""
         from maple.train.trainer import load_model
 
         model, cfg = load_model(path, device=device, trust_config=trust_config)
-        return cls(model, cfg.sample, ego_mode=ego_mode)
+        return cls(model, cfg.sample, ego_mode=ego_mode, imagine=imagine)
 
     @property
     def model_waypoint_dt(self) -> float:
@@ -186,6 +196,7 @@ class MaplePolicy:
         self.last_plan = None
         self.last_plan_world = None
         self._route = None
+        self.imagined = []
         self.route_cache(scene)
 
     def route_cache(self, scene: Scene) -> SceneCache:
@@ -200,7 +211,8 @@ class MaplePolicy:
 
     def plan(self, obs: Observation) -> np.ndarray:
         """``(obs.num_waypoints, 2)`` ego-frame waypoints ``obs.waypoint_dt`` apart."""
-        own = self.plan_scene(obs.to_scene(), route=obs.scene)
+        self._step = (int(obs.step), float(obs.time))
+        own = self.plan_scene(obs.to_scene(), route=obs.scene, imagine=self.imagine)
         pose = obs.ego_pose
         self.last_plan = own
         self.last_plan_world = np.concatenate([pose[None, :2], from_frame(own, pose)], 0)
@@ -226,13 +238,18 @@ class MaplePolicy:
         sample.rollout_steps = sample.rollout_steps - front
         return sample
 
-    def plan_scene(self, known: Scene, route: Scene | None = None) -> np.ndarray:
+    def plan_scene(self, known: Scene, route: Scene | None = None, imagine: bool = False
+                   ) -> np.ndarray:
         """The model's ego plan (W_m, 2) at the last step of ``known``, ego frame there
-        (``route``: as :meth:`sample_at_end`)."""
+        (``route``: as :meth:`sample_at_end`). ``imagine``: roll out the config's horizon and
+        append the rollout to ``imagined`` (at the step of the last :meth:`plan` call)."""
         batch = collate([self.sample_at_end(known, route)])
         device = next(self.model.parameters()).device
         with torch.inference_mode():
-            trace = rollout(self.model, batch.to(device), horizon=0, policy="greedy",
+            trace = rollout(self.model, batch.to(device),
+                            horizon=self.config.horizon if imagine else 0, policy="greedy",
                             ego_mode=self.ego_mode, rewards=False)
             plan = trace.plans[0, 0, 0].float().cpu().numpy()  # (W_m, 2)
+            if imagine:
+                self.imagined.append(imagined_from_trace(trace, *self._step))
         return plan.astype(np.float64)

@@ -21,6 +21,8 @@ import numpy as np
 
 from maple.errors import MapleInputError
 from maple.eval import metrics as M
+from maple.eval.imagine import Imagined, RouteDivergence, divergence
+from maple.eval.imagine import summarize as summarize_imagination
 from maple.eval.sim import ConstantVelocityPolicy, ExpertPolicy, SimResult, run_route
 from maple.eval.suites import Route
 from maple.fileio import atomic_write_text
@@ -37,6 +39,13 @@ _INFRACTION = {"collision_pedestrian": M.InfractionKind.COLLISION_PEDESTRIAN,
 _TERMINATION = {"completed": "completed", "route_deviation": "route_deviation",
                 "blocked": "blocked", "timeout": "timeout", "end_of_scene": "end_of_log",
                 "max_steps": "timeout"}
+IMAGINE_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("ADE ego (m)", "imagine/ade_ego"), ("FDE ego (m)", "imagine/fde_ego"),
+    ("ADE reactive (m)", "imagine/ade_reactive"), ("FDE reactive (m)", "imagine/fde_reactive"),
+    ("TTC err (s)", "imagine/ttc_mae"),
+    ("Coll. imagined only", "imagine/collisions_imagined_only"),
+    ("Coll. missed", "imagine/collisions_actual_only"))
+"""The table's imagination vs reality columns (``--imagine``)."""
 OPEN_LOOP_STEPS = 4
 """Logged steps per route (evenly spread over its valid windows) where the open-loop L2 is
 measured."""
@@ -55,6 +64,9 @@ class PolicySpec:
     mode ``scorer``."""
     trust_config: bool = False
     """Build the checkpoint's model whatever its config asks for (``--trust-config``)."""
+    imagine: bool = False
+    """MAPLE also plays its latent rollout at each replan, compared with what the simulator
+    then did (:mod:`maple.eval.imagine`; ``--imagine``)."""
 
     def check(self) -> PolicySpec:
         if self.kind not in POLICIES:
@@ -68,6 +80,9 @@ class PolicySpec:
         if self.ego_mode not in ("command", "scorer"):
             raise MapleInputError(f"ego mode must be 'command' or 'scorer', got "
                                   f"{self.ego_mode!r}", field="--ego-mode")
+        if self.imagine and self.kind != "maple":
+            raise MapleInputError("--imagine needs --policy maple (the other policies imagine "
+                                  "nothing)", field="--imagine")
         if not (self.replan_hz > 0 and self.replan_hz <= 10):
             raise MapleInputError(f"replan rate must be in (0, 10] Hz, got {self.replan_hz}",
                                   field="--replan-hz")
@@ -81,13 +96,16 @@ class PolicySpec:
         from maple.eval.policies import MaplePolicy
 
         return MaplePolicy.from_checkpoint(self.checkpoint, ego_mode=self.ego_mode,
-                                           trust_config=self.trust_config)
+                                           trust_config=self.trust_config,
+                                           imagine=self.imagine)
 
 
 @dataclass
 class RouteOutcome:
     """One evaluated route: its record, the per-route scores and, when asked, the steps to
-    log (``steps``: the simulator's ``on_step`` dicts) and the scene."""
+    log (``steps``: the simulator's ``on_step`` dicts) and the scene. With ``--imagine``:
+    ``imagined`` the policy's latent rollout at each replan and ``divergence`` its comparison
+    with the simulation (:mod:`maple.eval.imagine`; also ``scores["imagination"]``)."""
 
     record: M.RouteRecord
     scores: dict[str, Any]
@@ -96,6 +114,8 @@ class RouteOutcome:
     steps: list[dict] | None = field(default=None, repr=False)
     scene: Scene | None = field(default=None, repr=False)
     result: SimResult | None = field(default=None, repr=False)
+    imagined: list[Imagined] | None = field(default=None, repr=False)
+    divergence: RouteDivergence | None = field(default=None, repr=False)
 
 
 def to_record(route_id: str, result: SimResult, progress: np.ndarray) -> M.RouteRecord:
@@ -178,11 +198,17 @@ def _run(job: tuple[Route, bool]) -> RouteOutcome:
     result = run_route(scene, policy, agents=spec.agents, replan_hz=spec.replan_hz,
                        on_step=on_step)
     record = to_record(route.route_id, result, np.asarray(progress))
+    scores = route_scores(record)
+    imagined = div = None
+    if spec.imagine:  # before the open-loop plans (they are not replans of this route)
+        imagined = list(policy.imagined)
+        div = divergence(imagined, result.agent_states, result.agent_valid, scene.agents.ids)
+        scores["imagination"] = div.scores()
     l2 = _open_loop_l2(policy, scene)
     keep = keep_steps or scene.goal is not None  # planning problems: for solution files
-    return RouteOutcome(record, route_scores(record), l2, time.perf_counter() - t0,
+    return RouteOutcome(record, scores, l2, time.perf_counter() - t0,
                         steps=steps, scene=scene if keep else None,
-                        result=result if keep else None)
+                        result=result if keep else None, imagined=imagined, divergence=div)
 
 
 def evaluate(routes: Sequence[Route], spec: PolicySpec, *, workers: int = 1,
@@ -216,9 +242,15 @@ def _indexed(item: tuple[int, tuple[Route, bool]]) -> tuple[int, RouteOutcome]:
 
 
 def summary(outcomes: Sequence[RouteOutcome]) -> dict[str, float]:
+    """Bench2Drive's summary; with ``--imagine`` also the divergence means
+    (:func:`maple.eval.imagine.summarize`, keys ``imagine/...``)."""
     l2 = [o.open_loop_l2 for o in outcomes if np.isfinite(o.open_loop_l2)]
-    return M.summarize([o.record for o in outcomes],
-                       l2=float(np.mean(l2)) if l2 else float("nan"))
+    out = M.summarize([o.record for o in outcomes],
+                      l2=float(np.mean(l2)) if l2 else float("nan"))
+    divs = [o.divergence for o in outcomes if o.divergence is not None]
+    if divs:
+        out.update(summarize_imagination(divs))
+    return out
 
 
 def write_report(out_dir: Path, name: str, spec: PolicySpec, suite: str,
@@ -231,7 +263,7 @@ def write_report(out_dir: Path, name: str, spec: PolicySpec, suite: str,
     kept beside ``seconds``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     s = summary(outcomes)
-    table = M.markdown_table({name: s})
+    table = M.markdown_table({name: s}, extra=IMAGINE_COLUMNS if spec.imagine else ())
     doc = {"suite": suite, "policy": asdict(spec), "routes": len(outcomes),
            "seconds": seconds, "summary": s, "per_route": [o.scores for o in outcomes]}
     if loadavg is not None:
