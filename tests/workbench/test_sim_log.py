@@ -121,3 +121,45 @@ def test_misuse_and_bad_file(tmp_path):
     bad.write_bytes(b"not a recording")
     with pytest.raises(MapleInputError):
         read_sim_recording(bad)
+
+
+def test_imagined_rollouts_are_recorded_beside_the_route(tmp_path):
+    """``maple eval --imagine --log-rerun``: each replan's imagined paths on ``sim_time`` at the
+    replan's time, one faded strip per slot, and the divergence plots in the route's tab."""
+    import torch
+
+    from maple.eval.imagine import divergence
+    from maple.eval.policies import MaplePolicy
+    from tests.model.conftest import TINY_DATA, tiny_model
+    from workbench.rerun.rrd import chunk_tables, read_blueprint, read_chunks
+    from workbench.rerun.sim_logger import IMAGINED_ALPHA
+
+    torch.manual_seed(0)
+    scene = generate_scene("HighwayCutIn", 3)
+    policy = MaplePolicy(tiny_model().eval(), TINY_DATA, imagine=True)
+    path = tmp_path / "imagine.rrd"
+    with SimLogger(path, recording_id="imagine-test") as log:
+        key = log.begin_route(scene, "r0")
+        result = run_route(scene, policy, max_steps=20, on_step=log.step)
+        div = divergence(policy.imagined, result.agent_states, result.agent_valid,
+                         scene.agents.ids)
+        log.end_route(result, policy.imagined, div)
+    tables = chunk_tables(read_chunks(path)[1])
+    ent = next(e for e in tables if e.endswith(f"{key}/imagined"))
+    times = [t for t in tables[ent]["sim_time"] if t is not None]
+    assert len(times) == len(policy.imagined) == 4  # replans at steps 0, 5, 10, 15
+    strips = [s for s in tables[ent]["LineStrips3D:strips"] if s is not None]
+    valid_slots = [sum(1 for a in range(im.valid.shape[1]) if im.agent_ids[a]
+                       and im.valid[:, a].sum() >= 2) for im in policy.imagined]
+    assert [len(s) for s in strips] == valid_slots
+    first = np.asarray(strips[0][0])  # the ego's imagined path from the first replan
+    np.testing.assert_allclose(first[:, :2], policy.imagined[0].states[:, 0, :2], atol=1e-3)
+    colors = [c for c in tables[ent]["LineStrips3D:colors"] if c is not None][0]
+    assert all((int(c) & 0xFF) == IMAGINED_ALPHA for c in colors)  # RGBA packed, faded
+    for name in ("ade_ego", "ade_reactive", "ttc_imagined", "ttc_actual"):
+        vals = [v for v in tables[f"plots/imagine/{key}/{name}"]["Scalars:scalars"]
+                if v is not None]
+        assert len(vals) == div.replans
+    bp = read_blueprint(path)
+    assert any(v.name == f"Imagined vs simulated {key}" and v.kind == "TimeSeries"
+               for v in bp.views)

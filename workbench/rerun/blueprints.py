@@ -37,6 +37,8 @@ class TraceTab:
     scene: str
     focus: tuple[float, float]
     span: float = 0.0
+    imagined: bool = False
+    """A simulator route with the policy's imagined rollouts (``maple eval --imagine``)."""
 
 
 def framing(key: str, root: str, scene: str, path: np.ndarray, offset: np.ndarray
@@ -107,20 +109,23 @@ def default_blueprint(tabs: Sequence[TraceTab] = ()) -> rrb.Blueprint:
                          collapse_panels=False)
 
 
-def route_plots(key: str) -> rrb.Vertical:
-    """One route ``key`` (:func:`~workbench.rerun.schema.sim_route_key`): ego speed, progress
-    and its summary."""
-    return rrb.Vertical(
+def route_plots(key: str, imagined: bool = False) -> rrb.Vertical:
+    """One route ``key`` (:func:`~workbench.rerun.schema.sim_route_key`): ego speed, progress,
+    with ``imagined`` the imagination vs reality plots, and its summary."""
+    views = [
         rrb.TimeSeriesView(name=f"Ego speed (m/s) {key}", origin=f"plots/ego_speed/{key}"),
-        rrb.TimeSeriesView(name=f"Route progress (m) {key}", origin=f"plots/progress/{key}"),
-        rrb.TextDocumentView(name=f"Summary {key}", origin=f"routes/{key}"),
-        row_shares=[2, 2, 3])
+        rrb.TimeSeriesView(name=f"Route progress (m) {key}", origin=f"plots/progress/{key}")]
+    if imagined:
+        views.append(rrb.TimeSeriesView(name=f"Imagined vs simulated {key}",
+                                        origin=f"plots/imagine/{key}"))
+    views.append(rrb.TextDocumentView(name=f"Summary {key}", origin=f"routes/{key}"))
+    return rrb.Vertical(*views, row_shares=[2, 2, *([2] if imagined else []), 3])
 
 
 def route_tab(tab: TraceTab) -> rrb.Horizontal:
     """A route's tab: its top-down view and its plots."""
-    return rrb.Horizontal(top_down_view(tab), route_plots(tab.key), column_shares=[3, 2],
-                          name=tab.key)
+    return rrb.Horizontal(top_down_view(tab), route_plots(tab.key, tab.imagined),
+                          column_shares=[3, 2], name=tab.key)
 
 
 def sim_views() -> rrb.Vertical:

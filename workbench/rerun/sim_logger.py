@@ -5,8 +5,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,6 +33,8 @@ from workbench.rerun.schema import (
 
 logger = logging.getLogger(__name__)
 
+IMAGINED_ALPHA = 110
+"""Opacity (of 255) of the imagined paths: faded beside the simulated boxes."""
 _REPLAYED_TYPES = (2, 4)  # AgentType.PEDESTRIAN, AgentType.STATIC: replayed by the simulator
 
 
@@ -81,6 +84,13 @@ class SimLogger(RolloutLogger):
     - ``events/sim``: one TextLog per :class:`~maple.eval.sim.SimEvent` at its time, level
       from :data:`SIM_EVENT_LEVELS`, components ``route_key``, ``kind``, ``step``,
       ``other``.
+    - ``world/<S>/<r>/imagined`` (``maple eval --imagine``): at each replan's time the MAPLE
+      policy's latent rollout from there, one faded strip per slot (role colour, alpha
+      :data:`IMAGINED_ALPHA`) over its T rollout steps, beside the simulated boxes (it stays
+      shown until the next replan); component ``step`` (the replan's step).
+    - ``plots/imagine/<r>/{ade_ego, ade_reactive, ttc_imagined, ttc_actual}``: Scalars per
+      replan: imagined vs simulated ADE (m) of the ego and the reactive agents' mean, the
+      ego's minimum TTC (s) imagined and actual (:mod:`maple.eval.imagine`).
     - ``routes/<r>``: static markdown summary (TextDocument) and the values the reader starts
       from (AnyValues: ids, roles, sizes, termination and :data:`ROUTE_METRICS`).
     - ``plots/route_metrics/<name>``: Scalars on the ``route`` timeline, one per route.
@@ -154,22 +164,28 @@ class SimLogger(RolloutLogger):
                         None if plan is None else np.asarray(plan, dtype=np.float64),
                         float(state["progress"])))
 
-    def end_route(self, result: Any) -> str:
+    def end_route(self, result: Any, imagined: Sequence[Any] | None = None,
+                  divergence: Any = None) -> str:
         """Send the buffered steps of the route, its events and final metrics (``result`` a
-        :class:`~maple.eval.sim.SimResult`), and flush. Returns the route key."""
+        :class:`~maple.eval.sim.SimResult`), and flush. ``imagined`` / ``divergence``: the
+        policy's latent rollouts at its replans and their
+        :class:`~maple.eval.imagine.RouteDivergence` (``--imagine``). Returns the route key."""
         r = self._route
         if r is None:
             raise RuntimeError("SimLogger.end_route before begin_route")
         self._route = None
         if r.steps:
             self._log_steps(r, np.asarray(result.speed, dtype=np.float64))
+        if imagined:
+            self._log_imagined(r, imagined, divergence)
         self._log_events(r, list(result.events))
         self._log_summary(r, result)
         if self._sim_blueprint:
             ego = np.array([s[2][r.ego] if s[4][r.ego] else (np.nan, np.nan)
                             for s in r.steps]).reshape(-1, 2)  # (T, 2) world
-            self._ended.append(framing(r.key, r.root, world_root(r.scene_id), ego,
-                                       self._scenes[r.scene_id]))
+            tab = framing(r.key, r.root, world_root(r.scene_id), ego,
+                          self._scenes[r.scene_id])
+            self._ended.append(dataclasses.replace(tab, imagined=bool(imagined)))
             _send_blueprint(self.stream, sim_blueprint(self._ended))
         self.flush()
         return r.key
@@ -214,6 +230,38 @@ class SimLogger(RolloutLogger):
                        rr.Scalars.columns(scalars=v))
         self._send_sim(f"plots/progress/{r.key}", r.index, times,
                        rr.Scalars.columns(scalars=np.asarray(progress, dtype=np.float64)))
+
+    def _log_imagined(self, r: _SimRoute, imagined: Sequence[Any], div: Any) -> None:
+        strips, lengths, colors = [], [], []
+        for im in imagined:
+            n = 0
+            for a in range(im.valid.shape[1]):
+                ok = im.valid[:, a]
+                if im.agent_ids[a] and ok.sum() >= 2:
+                    strips.append(_xyz(im.states[ok, a, :2], 0.15))
+                    colors.append((*ROLE_COLORS[int(im.roles[a])], IMAGINED_ALPHA))
+                    n += 1
+            lengths.append(n)
+        times = np.array([float(im.time) for im in imagined])
+        steps = np.array([int(im.step) for im in imagined], np.int64)
+        cols = [*rr.LineStrips3D.columns(strips=strips, colors=np.asarray(colors, np.uint8)
+                                         .reshape(-1, 4), radii=np.full(len(strips), 0.1)
+                                         ).partition(lengths),
+                *rr.AnyValues.columns(step=steps)]
+        self._send_sim(f"{r.root}/imagined", r.index, times, cols)
+        if div is None or not div.per_replan:
+            return
+        per = div.per_replan
+        roles = [np.asarray(im.roles) for im in imagined]
+        series = {
+            "ade_ego": [float(p.ade[0]) for p in per],
+            "ade_reactive": [float(np.nanmean(p.ade[ro == 1])) if np.isfinite(p.ade[ro == 1])
+                             .any() else np.nan for p, ro in zip(per, roles, strict=True)],
+            "ttc_imagined": [p.ttc_imagined for p in per],
+            "ttc_actual": [p.ttc_actual for p in per]}
+        for name, vals in series.items():
+            self._send_sim(f"plots/imagine/{r.key}/{name}", r.index, times,
+                           rr.Scalars.columns(scalars=np.asarray(vals, np.float64)))
 
     def _log_events(self, r: _SimRoute, events: list) -> None:
         if not events:
@@ -282,7 +330,8 @@ class SimRecordingObserver:
         self._count += 1
         for k, state in enumerate(outcome.steps or []):
             self._log.step(k, state)
-        self._log.end_route(outcome.result)
+        self._log.end_route(outcome.result, getattr(outcome, "imagined", None),
+                            getattr(outcome, "divergence", None))
 
     def on_end(self) -> None:
         """Close the recording and move it to ``path``."""
@@ -306,4 +355,4 @@ class SimRecordingObserver:
             tmp.unlink(missing_ok=True)
 
 
-__all__ = ["SimLogger", "SimRecordingObserver"]
+__all__ = ["IMAGINED_ALPHA", "SimLogger", "SimRecordingObserver"]
