@@ -140,6 +140,114 @@ def record(
     typer.echo(f"wrote {out} ({len(setups)} setups of {sc.meta.scene_id} at t={start})")
 
 
+@app.command("sweep")
+def sweep(
+    scene: Annotated[str, typer.Option(help="A scene file (.json / .json.gz) or TYPE@SEED.")],
+    agent: Annotated[str, typer.Option(help="The id of the agent whose parameter varies.")],
+    param: Annotated[str, typer.Option(
+        help="speed (m/s), lon (m along its path), lat (m to its left), heading (deg), delay "
+             "(s), planner (pool ids) or behavior (categories).")],
+    out: Annotated[Path, typer.Option("-o", "--out", help="The CSV file to write.")],
+    range_: Annotated[str | None, typer.Option(
+        "--range", help="LO:HI, both ends included (planner: ids, e.g. 1:4).")] = None,
+    n: Annotated[int, typer.Option(help="Points of the range (at most 64).")] = 16,
+    values: Annotated[str | None, typer.Option(
+        help="Comma-separated values instead of --range (behavior: names, e.g. "
+             "NORMAL,AGGRESSIVE).")] = None,
+    checkpoint: Annotated[Path | None, typer.Option(
+        help="A model checkpoint (model.json of a run); none: an untrained model.")] = None,
+    t: Annotated[int | None, typer.Option(help="Window start step (default: the first).")] = None,
+    threshold: Annotated[float, typer.Option(
+        help="Minimum TTC (s) under which a variant is critical (a collision always is).")
+    ] = 1.0,
+    rrd: Annotated[Path | None, typer.Option(
+        help="Also write the variants' rollouts as a Rerun recording (one trace each).")
+    ] = None,
+    trust_config: Annotated[bool, typer.Option(
+        "--trust-config", help="Build a checkpoint's model even when its config asks for more "
+        "than the limits: only for a checkpoint you trust.")] = False,
+) -> None:
+    """Sweep one agent's parameter over a range: every variant of the scene in one batched
+    latent rollout; per variant the ego's collision, minimum TTC, progress and total reward;
+    the critical value (the first variant where the ego collides or its TTC drops under
+    --threshold)."""
+    from maple.fileio import atomic_write_text
+    from workbench.sweep import SweepSpec, run_sweep
+
+    for path, suffix, flag in ((out, ".csv", "--out"), (rrd, ".rrd", "--rrd")):
+        if path is not None and (path.suffix != suffix or path.is_dir()):
+            raise MapleInputError(f"must be a {suffix} file", source=path, field=flag)
+    if (range_ is None) == (values is None):
+        raise MapleInputError("give --range LO:HI or --values, not both or neither",
+                              field="--range")
+    if range_ is not None:
+        lo, sep, hi = range_.partition(":")
+        if not sep:
+            raise MapleInputError(f"--range is LO:HI, got {range_!r}", field="--range")
+        spec = SweepSpec.make(agent, param, lo.strip(), hi.strip(), n)
+    else:
+        spec = SweepSpec.make(agent, param, values=[v.strip() for v in values.split(",")
+                                                    if v.strip()])
+    model, data = _model(checkpoint, trust_config)
+    sc = _load_scene(scene)
+    result = run_sweep(model, data, sc, spec, t, threshold=threshold)
+    text = result.csv_text()
+    if rrd is not None:
+        _sweep_recording(result, sc, rrd)
+    atomic_write_text(out, text)
+    for row in result.rows():
+        typer.echo(f"{spec.param} = {row[spec.param]:>10}: collision "
+                   f"{'yes' if row['ego_collision'] else 'no ':3}  min TTC "
+                   f"{row['min_ttc_s']:.2f} s  progress {row['ego_progress_m']:.1f} m  reward "
+                   f"{row['total_reward']:.2f}" + ("  <- critical" if row["critical"] else ""))
+    crit = result.critical_value
+    typer.echo(("critical value: none (no collision, TTC >= "
+                f"{threshold:g} s)") if crit is None else
+               f"critical value: {spec.param} = {spec.label(crit)} {spec.unit}")
+    typer.echo(f"{len(result.values)} variants in one batched rollout: "
+               f"{result.rollout_s:.2f} s; wrote {out}" + (f" and {rrd}" if rrd else ""))
+
+
+def _model(checkpoint: Path | None, trust_config: bool):
+    """The checkpoint's model and sample config, or an untrained model (said on stderr)."""
+    import torch
+
+    if checkpoint is None:
+        from maple.data.config import SampleConfig
+        from maple.model import MapleModel, ModelConfig
+
+        torch.manual_seed(0)
+        typer.echo("no --checkpoint: an untrained model (random weights)", err=True)
+        return MapleModel(ModelConfig(), SampleConfig()).eval(), SampleConfig()
+    from maple.train.trainer import load_model
+
+    model, cfg = load_model(checkpoint, trust_config=trust_config)
+    return model.eval(), cfg.sample
+
+
+def _sweep_recording(result, scene, path: Path) -> None:
+    """One trace per variant (``train_step`` = its index) in a Rerun recording at ``path``."""
+    from workbench.rerun.rollout_logger import RolloutLogger
+    from workbench.tempfiles import new_temp, replace_temp, write_error
+
+    tmp = None
+    try:
+        tmp = new_temp(path)
+        with RolloutLogger(tmp) as log:
+            log.log_map(scene)
+            for k, v in enumerate(result.values):
+                label = "".join(c if c.isalnum() or c in "-." else "_"
+                                for c in result.spec.label(float(v)))
+                log.log_trace(result.trace, train_step=k, sample=k,
+                              prefix=f"{result.spec.param}_{label}")
+        replace_temp(tmp, path)
+    except OSError as err:
+        raise write_error(err, path, "--rrd") from None
+    finally:
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
+
+
 def _has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
