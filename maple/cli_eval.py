@@ -15,10 +15,14 @@ from maple.errors import MapleInputError
 
 
 def eval_command(
-    suite: Annotated[str, typer.Option(
-        help="b2d-lite (28 scenario types x 5 held-out seeds), smoke (3 routes), real (the "
-             "real-data samples of every format, $MAPLE_REAL_DATA) or dir:PATH "
-             "(every scene file in a folder, e.g. imported real scenes)")] = "b2d-lite",
+    suite: Annotated[str | None, typer.Option(
+        help="b2d-lite (28 scenario types x 5 held-out seeds; the default), smoke (3 routes), "
+             "real (the real-data samples of every format, $MAPLE_REAL_DATA) or dir:PATH "
+             "(every scene file in a folder, e.g. imported real scenes)")] = None,
+    rerun_failures: Annotated[Path | None, typer.Option(
+        "--rerun-failures", help="A previous run's results.json (or its folder): run only "
+        "the routes it failed (not a success), of its suite, for a quick check after a fix.")
+    ] = None,
     checkpoint: Annotated[Path | None, typer.Option(
         help="A trained model (a run folder, its model.json or a stage checkpoint's .json): "
              "needed for --policy maple.")] = None,
@@ -74,9 +78,33 @@ def eval_command(
         load_model(checkpoint, trust_config=trust_config)  # a clear error here, not per worker
     spec = PolicySpec(policy, str(checkpoint) if checkpoint else None, agents,
                       replan_hz, ego_mode, trust_config, imagine).check()
-    out_dir = out or Path("out/eval") / f"{suite.replace(':', '_').replace('/', '_')}-{policy}"
+    failed = None
+    if rerun_failures is not None:
+        from maple.eval.failures import read_failures
+
+        failed = read_failures(rerun_failures)
+        if suite is not None and suite != failed.suite:
+            raise MapleInputError(f"the previous run was on suite {failed.suite!r}, not "
+                                  f"{suite!r} (leave --suite out)", field="--suite")
+        suite = failed.suite
+    suite = suite or "b2d-lite"
+    tag = f"{suite.replace(':', '_').replace('/', '_')}-{policy}"
+    out_dir = out or Path("out/eval") / (tag + ("-failures" if failed else ""))
     check_output_dir(out_dir, "--out")  # before the routes run, not after
-    routes = get_suite(suite, limit=limit)
+    routes = get_suite(suite, limit=None if failed else limit)
+    if failed is not None:
+        keep = set(failed.route_ids)
+        missing = keep - {r.route_id for r in routes}
+        if missing:
+            raise MapleInputError(f"{len(missing)} failed route(s) are not in suite {suite!r} "
+                                  f"any more (e.g. {sorted(missing)[0]!r})",
+                                  source=rerun_failures, field="--rerun-failures")
+        routes = [r for r in routes if r.route_id in keep][:limit]
+        typer.echo(f"{len(failed.route_ids)} of {failed.routes} routes failed in "
+                   f"{rerun_failures}: running {len(routes)}", err=True)
+        if not routes:
+            typer.echo("no failed route: nothing to run")
+            return
     if commonroad_solutions is not None:
         from maple.data.commonroad import _require
 
