@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from maple.errors import MapleInputError
+from workbench.replay_view import read_lines
 from workbench.rerun.rrd import check_complete, chunk_tables, list_entities, read_chunks
 from workbench.rerun.schema import (
     MAP_KINDS,
@@ -61,7 +62,10 @@ class TraceData:
     ``planner_name`` (G, Nc) names ("" padding); ``ttc`` (G, R, A) seconds, clipped as logged
     (NaN invalid); ``min_ttc`` (G, R); ``rewards[term]`` (G,) for
     :data:`~workbench.rerun.schema.REWARD_TERMS` plus ``vehicle_agent`` (G, Nc); ``step_rewards
-    [term]`` (G, Nc, T); ``collisions`` the collision events; ``sim_time`` (R,) or None.
+    [term]`` (G, Nc, T); ``collisions`` the collision events; ``sim_time`` (R,) or None;
+    ``plans`` (G, R, Nc, W, 2) the controlled agents' plans and ``background`` (G, R, A, W, 2)
+    the followed motion modes (NaN where none was logged; None: not in the recording).
+    :func:`workbench.replay_view.trace_view` makes the live view's arrays of it.
     """
 
     key: str
@@ -88,6 +92,8 @@ class TraceData:
     step_rewards: dict[str, np.ndarray]
     collisions: list[Collision]
     size: np.ndarray | None = None
+    plans: np.ndarray | None = None
+    background: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
@@ -234,6 +240,7 @@ def _decode_trace(tables: dict, meta_ent: str, row: int) -> TraceData:
         if st and all(s is not None for s in st):
             sim = np.array([s.total_seconds() if hasattr(s, "total_seconds") else s / 1e9
                             for s in st])
+    plans, background = read_lines(tables, world, key, G, R, A, nc)
     return TraceData(
         key=key, train_step=step, prefix=prefix or "", scene=str(_one(meta["scene"])),
         sample=int(_one(meta["sample"])), group_size=G, num_controlled=nc, agent_ids=ids,
@@ -241,7 +248,8 @@ def _decode_trace(tables: dict, meta_ent: str, row: int) -> TraceData:
         mask=np.asarray(meta["mask"], dtype=bool), planner_names=names,
         dt=float(_one(meta["dt"])), rollout_step=np.arange(R), sim_time=sim, positions=pos,
         yaw=yaw, planner=planner, planner_name=pname, ttc=ttc, min_ttc=min_ttc,
-        rewards=rewards, step_rewards=step_rewards, collisions=collisions, size=size)
+        rewards=rewards, step_rewards=step_rewards, collisions=collisions, size=size,
+        plans=plans, background=background)
 
 
 def _series(tables: dict, root: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:

@@ -311,12 +311,20 @@ TABLE_COLUMNS: tuple[tuple[str, str], ...] = (
 """The metrics of :func:`table_markdown`, one per table row: (row key, label)."""
 
 
-def table_markdown(rows: list[dict[str, Any]]) -> str:
+def table_markdown(rows: list[dict[str, Any]], deltas: bool = False) -> str:
     """The rows of :func:`comparison_table` as a markdown table with one column per setup
-    and one row per metric (:data:`TABLE_COLUMNS`): narrow enough for a side panel."""
+    and one row per metric (:data:`TABLE_COLUMNS`): narrow enough for a side panel. With
+    ``deltas`` the numbers of setups 2..n are followed by their difference to setup 1's
+    (:func:`workbench.diagnostics.delta_text`, e.g. ``1.60 (+0.12)``)."""
+    from workbench.diagnostics import delta_text
+
+    def cell(r: dict[str, Any], k: str) -> str:
+        d = delta_text(r.get(k), rows[0].get(k)) if deltas and r is not rows[0] else ""
+        return _fmt(r.get(k, math.nan)) + (f" ({d})" if d else "")
+
     head = "| metric | " + " | ".join(str(r["setup"]) for r in rows) + " |"
     rule = "|---|" + "|".join("---:" for _ in rows) + "|"
-    body = ["| " + label + " | " + " | ".join(_fmt(r.get(k, math.nan)) for r in rows) + " |"
+    body = ["| " + label + " | " + " | ".join(cell(r, k) for r in rows) + " |"
             for k, label in TABLE_COLUMNS]
     return "\n".join([head, rule, *body])
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -23,6 +24,7 @@ from workbench.edits import (
     SetSpeed,
     SetType,
     apply_edit,
+    nearest_lane,
     save_scene_json,
 )
 
@@ -138,3 +140,16 @@ def test_save_inside_root_only(scene, tmp_path):
             save_scene_json(scene, bad, root)
         assert err.value.field == "path"
     assert not (tmp_path / "escape.json").exists() and not (tmp_path / "abs.json").exists()
+
+
+def test_nearest_lane_projects_onto_the_centerlines(scene):
+    """The page's map click: the lane nearest to a point, the arc length along it, the
+    distance; a lane picked that way takes an added agent."""
+    assert nearest_lane(scene, (12.0, 3.1)) == (1, pytest.approx(62.0), pytest.approx(0.4))
+    lane, arc, dist = nearest_lane(scene, (-60.0, -1.0))  # before lane 0's start
+    assert (lane, arc) == (0, 0.0) and dist == pytest.approx(math.hypot(10.0, 1.0))
+    lane, arc, _ = nearest_lane(scene, (-45.0, 0.5))
+    out = apply_edit(scene, AddAgent(lane, arc, speed=3.0))
+    np.testing.assert_allclose(out.agents.states[-1, 0, :2], [-45.0, 0.0], atol=1e-9)
+    assert nearest_lane(scene.replace(map=dataclasses.replace(scene.map, lanes=[])),
+                        (0.0, 0.0)) is None

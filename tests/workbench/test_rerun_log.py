@@ -102,6 +102,25 @@ def test_round_trip(recording, wb_trace, sample, prefix):
         assert got.sim_time is None
 
 
+
+@pytest.mark.parametrize("sample,prefix", [(0, ""), (1, "rl")])
+def test_plans_and_motion_read_back(recording, wb_trace, sample, prefix):
+    """The logged plans (controlled agents) and followed motion modes (background agents) of
+    every group member come back where the agent was valid (NaN elsewhere)."""
+    from workbench.sample_view import sample_view
+
+    got, v = recording[1].trace(7, prefix), sample_view(wb_trace, sample)
+    nc = v.num_controlled
+    ok = v.valid & v.mask  # (G, R, A)
+    assert got.plans.shape == v.plans.shape
+    assert got.background.shape[:3] == v.background.shape[:3]
+    np.testing.assert_allclose(got.plans[ok[..., :nc]], v.plans[ok[..., :nc]], atol=1e-3)
+    bg = ok[..., nc:]
+    np.testing.assert_allclose(got.background[:, :, nc:][bg], v.background[:, :, nc:][bg],
+                               atol=1e-3)
+    assert np.isnan(got.plans[~ok[..., :nc]]).all()
+    assert np.isnan(got.background[:, :, :nc]).all()
+
 def test_map_and_scalars(recording, wb_batch, wb_scenes):
     _, data = recording
     scene = wb_scenes[0]

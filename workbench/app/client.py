@@ -21,6 +21,7 @@ same button coalesced, so one tab cannot flood the shared thread pool.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Hashable
@@ -31,7 +32,7 @@ import viser
 
 from maple.errors import MapleError
 from maple.scene.types import Scene
-from workbench import views
+from workbench import layout, views
 from workbench.action_queue import ActionQueue
 from workbench.app.compare_panel import ComparePanel
 from workbench.app.drawing import MAP_COLORS, SceneDrawer
@@ -79,13 +80,16 @@ class ClientView:
         self.traces: dict[str, Any] = {}  # the drawn state (under self.lock)
         self.views: dict[str, SampleView] = {}
         self.offsets = np.zeros((1, 2))
+        self.box: tuple[float, float, float, float] | None = None
+        self._camera_known = False  # the browser has reported its camera (fov, aspect)
+        self._fit_aspect = 0.0  # the canvas aspect of the last fit
         self.drawn_scene: Scene | None = None
         self.drawn_t = 0
         self.map_key: tuple | None = None
         self.drawer = SceneDrawer(client.scene, self._box_clicked)
         self._in_send = False  # the send thread is moving the step slider (under self.lock)
         self.selected: str | None = None
-        self.replay: Any = None  # a recordings.TraceData being replayed, or None
+        self.replay: Any = None  # a replay_panel.Replay being shown, or None
         self._busy_told = 0.0
         self.actions = ActionQueue(lambda fn: self.guarded(fn)(),
                                    name=f"actions-{client.client_id}")
@@ -97,6 +101,13 @@ class ClientView:
         """The side panel: the model note, the status line and one tab per panel."""
         gui = self.client.gui
         gui.configure_theme(control_width="large")
+        gui.main_panel.dock_right()  # the canvas is the rest of the page: the fit sees it all
+        self.fit_command = gui.add_command(
+            "Fit view", description="Frame the ego's neighbourhood in every setup's copy",
+            hotkey="F")
+        self.fit_command.on_trigger(self.guarded(self.fit_camera))
+        self.client.camera.on_update(self._camera_moved)
+        self.banner = gui.add_markdown("", visible=False)  # the replay's (replay_panel)
         self.model_md = gui.add_markdown(self._model_note())
         self.status = gui.add_markdown("Starting...")
         tabs = gui.add_tab_group()
@@ -199,30 +210,58 @@ class ClientView:
         """The drawn part of the map: around the ego's logged path over the window."""
         return self._focus(self.session.scene, self.session.t)
 
+    def _fov_aspect(self) -> tuple[float, float, int | None]:
+        """The browser camera's vertical fov (rad), canvas aspect and height (px); until it
+        reported them, 50 degrees, :data:`workbench.layout.DEFAULT_ASPECT` and None."""
+        cam = self.client.camera
+        if not self._camera_known:
+            return math.radians(50.0), layout.DEFAULT_ASPECT, None
+        return float(cam.fov), float(cam.aspect), int(cam.image_height)
+
+    def _camera_moved(self, cam: Any) -> None:
+        """A camera report of the browser: the view's scale for the labels. The first one
+        (the canvas's true fov and aspect) and one with a new canvas aspect (a resized
+        window, the panel docked or resized) fit the camera and lay the copies out again."""
+        self._camera_known = True
+        if cam.image_height <= 0:
+            return
+        dist = float(np.linalg.norm(cam.position - cam.look_at))
+        self.drawer.metres_per_px = layout.metres_per_px(dist, cam.fov, cam.image_height)
+        if self.replay is None and abs(cam.aspect - self._fit_aspect) > 0.02 * cam.aspect:
+            self.fit_camera()
+            self.request()
+
     def fit_camera(self, box: tuple[float, float, float, float] | None = None,
                    offsets: np.ndarray | None = None) -> None:
         """Point the camera straight down at ``box`` (world ``(x0, y0, x1, y1)``; None: the
         live view's :meth:`focus`) repeated at ``offsets`` ((n, 2) copy translations; None:
-        the current setups' layout)."""
+        the current setups' :func:`~workbench.layout.copy_layout`, with the titles), as
+        large as the canvas beside the docked panel allows (its fov and aspect)."""
         box = self.focus() if box is None else box
-        x0, y0, x1, y1 = box
+        fov, aspect, height_px = self._fov_aspect()
         if offsets is None:
-            offsets = views.setup_offsets(len(self.session.setups), views.box_extent(box))
-        off = np.asarray(offsets, np.float64).reshape(-1, 2)
-        cx = (x0 + x1) / 2 + off[:, 0].mean()
-        cy = (y0 + y1) / 2 + off[:, 1].mean()
-        span = max(x1 - x0, y1 - y0) + float(np.ptp(off[:, 0]) + np.ptp(off[:, 1]))
-        h = max(50.0, 0.62 * span)
+            region = layout.copy_layout(box, len(self.session.setups), aspect).region
+        else:
+            off = np.asarray(offsets, np.float64).reshape(-1, 2)
+            region = (box[0] + off[:, 0].min(), box[1] + off[:, 1].min(),
+                      box[2] + off[:, 0].max(), box[3] + off[:, 1].max())
+        position, look_at = layout.fit_view(region, fov, aspect)
+        if height_px:
+            self._fit_aspect = aspect
         cam = self.client.camera
+        cam.far = max(1000.0, 4 * position[2])
         cam.up_direction = (0.0, 0.0, 1.0)
-        cam.position = (cx, cy - 1e-3 * h, h)  # straight down (a hair off the orbit pole)
-        cam.look_at = (cx, cy, 0.0)
+        cam.position = position
+        cam.look_at = look_at
+        if height_px:
+            self.drawer.metres_per_px = layout.metres_per_px(position[2], fov, height_px)
 
     # -- the redraw pipeline ---------------------------------------------------------------
 
     def _focus(self, scene: Scene, t: int) -> tuple[float, float, float, float]:
         cfg = self.session.sample_config
-        return views.focus_box(scene, t, int(round(cfg.horizon * 10 / cfg.rate_hz)))
+        return views.focus_box(scene, t, int(round(cfg.horizon * 10 / cfg.rate_hz)),
+                               margin=layout.FOCUS_MARGIN)
 
     def compute(self, t_request: float) -> Redraw | None:
         """The first half of a rerun (the compute worker): roll out the current state under
@@ -238,27 +277,28 @@ class ClientView:
             return None
         vs = {name: sample_view(tr) for name, tr in traces.items()}
         box = self._focus(scene, t)
-        offsets = views.setup_offsets(len(vs), views.box_extent(box))
-        key = (id(scene.map), len(offsets), box, tuple(vs))
+        lay = layout.copy_layout(box, len(vs), self._fov_aspect()[1])
+        offsets = lay.offsets
+        key = (id(scene.map), offsets.tobytes(), box, tuple(vs))
         map_lines = (None if key == self.map_key
                      else views.map_drawables(scene, box, offsets, MAP_COLORS))
-        x0, _, _, y1 = box
-        titles = [(f"{k + 1}: {name}", (float(x0 + o[0]), float(y1 + o[1] + 3), 0.0))
-                  for k, (name, o) in enumerate(zip(vs, offsets, strict=True))]
+        titles = lay.titles(list(vs))
         frames = min(v.num_frames for v in vs.values())
         step, selected = min(int(self.scene_panel.step_slider.value), frames - 1), self.selected
-        frame = views.frame_drawables(list(vs.values()), offsets, step, scene, t, selected)
+        frame = layout.copy_drawables(list(vs.values()), offsets, lay.frames, step, scene, t,
+                                      selected, bool(self.scene_panel.all_labels.value))
         rows = views.comparison_table(vs, reward_config=ses.reward_config)
         for r in rows:
             if not vs[r["setup"]].planner_names[1:]:
                 r["planners_used"] = "log"
         series = views.comparison_series(vs)
+        diag = self.compare.prepare(vs, ses.reward_config)
         t2 = time.perf_counter()
         return Redraw(t_request=t_request, t_computed=t2, rollout_ms=1000 * (t1 - t0),
                       arrays_ms=1000 * (t2 - t1), scene=scene, t=t, traces=traces, views=vs,
                       offsets=offsets, box=box, map_key=key, map_lines=map_lines,
                       titles=titles, step=step, selected=selected, frame=frame, rows=rows,
-                      series=series)
+                      series=series, diagnostics=diag)
 
     def send(self, job: Redraw) -> None:
         """The second half of a rerun (the send thread): make ``job`` the drawn state, assign
@@ -281,6 +321,7 @@ class ClientView:
 
     def _send_locked(self, job: Redraw) -> None:
         self.traces, self.views, self.offsets = job.traces, job.views, job.offsets
+        self.box = job.box
         self.drawn_scene, self.drawn_t = job.scene, job.t
         frames = min(v.num_frames for v in job.views.values())
         with self.client.atomic():
@@ -288,7 +329,8 @@ class ClientView:
                 lines = job.map_lines
                 if lines is None:  # drawn meanwhile by a replay: build it again
                     lines = views.map_drawables(job.scene, job.box, job.offsets, MAP_COLORS)
-                self.drawer.draw_map(lines, job.titles)
+                outlines = layout.frame_segments(layout.offset_frames(job.box, job.offsets))
+                self.drawer.draw_map(lines, job.titles, outlines)
                 self.map_key = job.map_key
             self._in_send = True  # the slider's callback must not draw the frame twice
             try:
@@ -315,9 +357,11 @@ class ClientView:
             self.send(job)
 
     def _frame(self, step: int) -> list[views.CopyDrawables]:
-        assert self.drawn_scene is not None
-        return views.frame_drawables(list(self.views.values()), self.offsets, step,
-                                     self.drawn_scene, self.drawn_t, self.selected)
+        assert self.drawn_scene is not None and self.box is not None
+        return layout.copy_drawables(list(self.views.values()), self.offsets,
+                                     layout.offset_frames(self.box, self.offsets), step,
+                                     self.drawn_scene, self.drawn_t, self.selected,
+                                     bool(self.scene_panel.all_labels.value))
 
     def draw_frame(self) -> None:
         """Redraw the drawn state at the step slider's frame (its callback)."""
@@ -334,6 +378,7 @@ class ClientView:
                 self.drawer.draw_frame(frame)
                 self.edit.show_agent()
                 self.scene_panel.show_time()
+                self.compare.show_step(int(self.scene_panel.step_slider.value))
         self.client.flush()
 
     def _box_clicked(self, k: int, event: Any) -> None:
@@ -361,7 +406,9 @@ class ClientView:
         """After a change of the state: request the rerun first (its rollout starts while the
         widgets follow), then the panels' widgets (and the camera) as one batch."""
         with self.lock:
-            self.replay = None
+            replayed, self.replay = self.replay, None
+        if replayed is not None:
+            self.replay_panel.ended()  # the live controls again
         self.request()
         with self.client.atomic():
             self.sync()

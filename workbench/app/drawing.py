@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import viser
 
+from workbench import layout
 from workbench.views import CopyDrawables
 
 MAP_STYLE: dict[str, tuple[tuple[int, int, int], float]] = {
@@ -29,6 +30,18 @@ MAP_STYLE: dict[str, tuple[tuple[int, int, int], float]] = {
 """Map kind -> (colour, line thickness)."""
 MAP_COLORS = {kind: rgb for kind, (rgb, _width) in MAP_STYLE.items()}
 LINE_THICKNESS = {"plans": 0.25, "motion": 0.12, "driven": 0.12}
+"""Trajectory kind (:func:`~workbench.views.trajectory_segments`) -> line thickness (m)."""
+LABEL_SCALE = 0.9
+"""``font_screen_scale`` of the agents' labels (an em of about 11 CSS px)."""
+TITLE_SCALE = 1.3
+"""``font_screen_scale`` of the copies' titles."""
+FRAME_PX = 3.0
+"""Screen thickness (px) of a copy's frame."""
+BOX_MATERIAL = "toon3"
+"""The boxes' material: toon shading keeps their colours close to the legend's (the standard
+material under viser's default lights washes them out: the ego's red turns pink)."""
+LEADER_RGB = (90, 90, 90)
+"""Colour of the line from an agent to its label when the label had to move away."""
 UNIT_BOX_VERTICES = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5)
                               for z in (-0.5, 0.5)], dtype=np.float32)
 UNIT_BOX_FACES = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
@@ -71,20 +84,24 @@ class SceneDrawer:
         self.label_state: dict[tuple[int, int], tuple[str, tuple[float, ...]] | None] = {}
         self.lines: dict[tuple[int, str], Any] = {}
         self.lights: dict[int, Any] = {}
+        self.frames: Any = None
+        self.overlays: dict[str, Any] = {}
+        self.metres_per_px: float | None = None  # the view's scale: labels are spread out
         self.created = 0
 
     # -- primitives ------------------------------------------------------------------------
 
     def _line_segments(self, store: dict, key: Any, name: str, segs: np.ndarray,
-                       cols: np.ndarray, thickness: float) -> None:
+                       cols: np.ndarray, thickness: float, units: str = "world") -> None:
         """Show ``segs`` on the handle ``store[key]``, made on first use (hidden, on a dummy
-        segment, when there is nothing to show yet) and hidden when there is nothing to show."""
+        segment, when there is nothing to show yet) and hidden when there is nothing to show;
+        ``thickness`` in metres (``units`` "world") or pixels ("screen")."""
         h = store.get(key)
         if h is None:
             empty = not len(segs)
             store[key] = self.scene.add_line_segments(
                 name, _DUMMY_SEGMENT if empty else segs, (0, 0, 0) if empty else cols,
-                thickness=thickness, visible=not empty)
+                thickness=thickness, thickness_units=units, visible=not empty)
             self.created += 1
             return
         if not len(segs):
@@ -115,7 +132,7 @@ class SceneDrawer:
                 f"/agents/{k}", UNIT_BOX_VERTICES, UNIT_BOX_FACES, batched_wxyzs=wxyz,
                 batched_positions=pos, batched_scales=scales, batched_colors=colors,
                 lod="off", flat_shading=True, side="double", cast_shadow=False,
-                receive_shadow=False)
+                receive_shadow=False, material=BOX_MATERIAL)
             h.on_click(lambda ev, k=k: self.on_box_click(k, ev))
             self.boxes[k] = h
             self.created += 1
@@ -134,7 +151,7 @@ class SceneDrawer:
         h = self.labels.get(key)
         if h is None:
             h = self.scene.add_label(f"/labels/{key[0]}/{key[1]}", text, position=where,
-                                     font_screen_scale=0.7, anchor="bottom-center")
+                                     font_screen_scale=LABEL_SCALE, anchor="bottom-center")
             self.labels[key] = h
             self.created += 1
         else:
@@ -170,13 +187,17 @@ class SceneDrawer:
     # -- what the app draws ----------------------------------------------------------------
 
     def draw_map(self, lines: Mapping[str, tuple[np.ndarray, np.ndarray]],
-                 setup_labels: Sequence[tuple[str, tuple[float, float, float]]]) -> None:
-        """The map's line segments per kind (:data:`MAP_STYLE`; a missing kind is hidden)
-        and one title label per copy."""
+                 setup_labels: Sequence[tuple[str, tuple[float, float, float]]],
+                 frames: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """The map's line segments per kind (:data:`MAP_STYLE`; a missing kind is hidden),
+        one title label per copy and the copies' frames (segments and colours, as
+        :meth:`workbench.layout.CopyLayout.frame_segments`; None: hidden)."""
         empty = (np.zeros((0, 2, 3), np.float32), np.zeros((0, 2, 3), np.uint8))
         for kind, (_rgb, width) in MAP_STYLE.items():
             segs, cols = lines.get(kind, empty)
             self._line_segments(self.map_lines, kind, f"/map/{kind}", segs, cols, width)
+        segs, cols = empty if frames is None else frames
+        self._line_segments(self.overlays, "frames", "/frames", segs, cols, FRAME_PX, "screen")
         for k, (text, pos) in enumerate(setup_labels):
             if k < len(self.setup_labels):
                 h = self.setup_labels[k]
@@ -185,25 +206,60 @@ class SceneDrawer:
                 h.visible = True
             else:
                 self.setup_labels.append(self.scene.add_label(
-                    f"/setup_label/{k}", text, position=pos, font_screen_scale=1.6))
+                    f"/setup_label/{k}", text, position=pos, font_screen_scale=TITLE_SCALE,
+                    anchor="bottom-left"))
                 self.created += 1
         for h in self.setup_labels[len(setup_labels):]:
             h.visible = False
 
+    def spread_labels(self, labels: Mapping[int, tuple[str, np.ndarray]]
+                      ) -> tuple[dict[int, tuple[str, np.ndarray]], list[np.ndarray]]:
+        """Labels (slot -> (text, anchor (3,))) moved up or down so that none covers another
+        at the view's scale :attr:`metres_per_px` (:func:`workbench.layout.place_labels`;
+        slot order, the ego first; None: unmoved), and a leader segment (2, 3) from each
+        moved label's anchor to it."""
+        mpp = self.metres_per_px
+        if mpp is None or not labels:
+            return dict(labels), []
+        slots = sorted(labels)
+        anchors = np.array([labels[s][1][:2] for s in slots], np.float64)
+        sizes = np.array([layout.label_size(labels[s][0], mpp, LABEL_SCALE) for s in slots])
+        lift = layout.LABEL_LIFT_PX * mpp
+        dys = layout.place_labels(anchors, sizes, lift)
+        out, leaders = {}, []
+        for s, dy in zip(slots, dys, strict=True):
+            text, pos = labels[s]
+            pos = np.asarray(pos, np.float32)
+            moved = pos + np.array([0.0, dy, 0.0], np.float32)  # the label's bottom edge
+            out[s] = (text, moved)
+            if abs(dy - lift) > 1e-6:  # moved away: a leader to its nearer edge
+                end = moved.copy()
+                end[1] += 0.0 if dy > 0 else float(sizes[slots.index(s)][1])
+                leaders.append(np.stack([pos, end]))
+        return out, leaders
+
     def draw_frame(self, copies: Sequence[CopyDrawables]) -> None:
-        """Every copy's boxes, controlled agents' labels, trajectories and traffic lights;
-        the copies beyond ``len(copies)`` (fewer setups than before) are hidden."""
+        """Every copy's boxes, labels (spread out: :meth:`spread_labels`), trajectories and
+        traffic lights; the copies beyond ``len(copies)`` (fewer setups than before) are
+        hidden."""
+        leaders: list[np.ndarray] = []
         for k, c in enumerate(copies):
             self._boxes(k, c.ids, c.centers, c.yaws, c.sizes, c.rgb)
             for key in [key for key in self.label_state if key[0] == k
                         and key[1] not in c.labels]:
                 self._hide_label(key)
-            for slot, (text, pos) in c.labels.items():
+            labels, lead = self.spread_labels(c.labels)
+            leaders += lead
+            for slot, (text, pos) in labels.items():
                 self._label((k, slot), text, pos)
             for kind, (segs, cols) in c.lines.items():
                 self._line_segments(self.lines, (k, kind), f"/traj/{k}/{kind}", segs, cols,
                                     LINE_THICKNESS[kind])
             self._points(k, *c.lights)
+        segs = np.array(leaders, np.float32).reshape(-1, 2, 3)
+        cols = np.broadcast_to(np.array(LEADER_RGB, np.uint8), segs.shape)
+        self._line_segments(self.overlays, "leaders", "/labels/leaders", segs,
+                            np.ascontiguousarray(cols), 1.5, "screen")
         self.hide_copies(len(copies))
 
     def draw_boxes(self, k: int, ids: list[str], centers: np.ndarray, yaws: np.ndarray,
@@ -227,14 +283,15 @@ class SceneDrawer:
                 h.visible = False
 
     def hide_titles(self) -> None:
-        for h in self.setup_labels:
+        for h in [*self.setup_labels, *self.overlays.values()]:
             h.visible = False
 
     def handles(self) -> list[Any]:
         """Every scene handle made so far (tests: the same objects across redraws)."""
         return [*self.map_lines.values(), *self.setup_labels, *self.boxes.values(),
-                *self.labels.values(), *self.lines.values(), *self.lights.values()]
+                *self.labels.values(), *self.lines.values(), *self.lights.values(),
+                *self.overlays.values()]
 
 
-__all__ = ["LINE_THICKNESS", "MAP_COLORS", "MAP_STYLE", "PickSet", "SceneDrawer", "UNIT_BOX_FACES",
-           "UNIT_BOX_VERTICES", "yaw_quaternions"]
+__all__ = ["LABEL_SCALE", "LINE_THICKNESS", "MAP_COLORS", "MAP_STYLE", "PickSet", "SceneDrawer",
+           "UNIT_BOX_FACES", "UNIT_BOX_VERTICES", "yaw_quaternions"]

@@ -50,6 +50,9 @@ class Redraw:
     frame: list[views.CopyDrawables]
     rows: list[dict[str, Any]]
     series: dict[str, Any] = field(default_factory=dict)
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+    """:func:`workbench.diagnostics.diagnostic_series` of ``views`` (empty: the Compare tab
+    computes it when it shows the redraw)."""
 
 
 class RerunPipeline:

@@ -13,9 +13,11 @@ from typing import Any
 import numpy as np
 
 from maple.errors import MapleInputError
+from maple.rollout import planner_names
 from maple.scene.generator import generate_scene, list_scenario_types
 from maple.scene.io import load_scene
 from workbench.app.files import list_scene_files
+from workbench.app.legend import legend_html
 from workbench.app.widgets import set_options
 from workbench.edits import safe_path
 
@@ -51,6 +53,17 @@ class ScenePanel:
         self.step_slider.on_update(view.guarded(view.draw_frame))
         self.play = gui.add_checkbox("Play", False, hint="Step through the rollout.")
         self.time_md = gui.add_markdown("")
+        gui.add_button("Fit view", hint="Frame the ego's neighbourhood in every setup's copy "
+                       "beside this panel (hotkey F)").on_click(view.guarded(view.fit_camera))
+        self.all_labels = gui.add_checkbox(
+            "All labels", False,
+            hint="Label every controlled agent (id and planner); otherwise only the ego and "
+                 "the selected agent are labelled (click an agent to label it).")
+        self.all_labels.on_update(view.guarded(view.draw_frame))
+        nplan = max(m.num_planners for m in app.models.values())
+        self.planner_names = planner_names(nplan)
+        with gui.add_folder("Legend", expand_by_default=True):
+            self.legend = gui.add_html(legend_html(self.planner_names))
 
     # -- actions ---------------------------------------------------------------------------
 
@@ -98,6 +111,7 @@ class ScenePanel:
         self.window.max = max(1, len(wins) - 1)
         self.window.value = wins.index(ses.t)
         self.show_time()
+        self.legend.content = legend_html(self.planner_names, [s.name for s in ses.setups])
         m = sc.meta
         self.scene_md.content = (
             f"**{m.scene_id}** ({m.scenario_type or m.source}): {sc.agents.num_agents} agents, "

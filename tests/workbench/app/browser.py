@@ -59,3 +59,18 @@ def set_number(page, label: str, value: str) -> None:
     box = page.get_by_label(label, exact=True)
     box.fill(value)
     box.press("Tab")
+
+
+def dismiss_notices(page) -> None:
+    """Close the page's notifications (e.g. viser's "Software WebGL rendering detected", which
+    covers the first copy's title in screenshots). A notice closing by itself meanwhile is
+    fine: each click gets a short timeout and a failure is ignored."""
+    from playwright.sync_api import Error
+
+    close = page.locator(".mantine-Notification-closeButton")
+    for _ in range(min(close.count(), 4)):
+        try:
+            close.first.click(timeout=2_000)
+        except Error:
+            break
+

@@ -101,9 +101,70 @@ def test_empty_lines_hide_the_handle(server):
     d.draw_map({"centerlines": (segs, cols)}, [])
     h, edges = d.map_lines["centerlines"], d.map_lines["road_edges"]
     assert h.visible and not edges.visible  # nothing to show yet: made hidden
-    assert d.created == len(MAP_STYLE)
+    assert not d.overlays["frames"].visible  # no frames given: hidden
+    assert d.created == len(MAP_STYLE) + 1
     d.draw_map({}, [])
     assert not h.visible and d.map_lines["centerlines"] is h
     d.draw_map({"centerlines": (segs[:1], cols[:1]), "road_edges": (segs, cols)}, [])
     assert h.visible and h.points.shape == (1, 2, 3) and d.map_lines["road_edges"] is edges
-    assert edges.visible and edges.points.shape == (2, 2, 3) and d.created == len(MAP_STYLE)
+    assert edges.visible and edges.points.shape == (2, 2, 3)
+    assert d.created == len(MAP_STYLE) + 1
+
+
+def test_frames_titles_and_spread_labels(server, views_and_scene):
+    """The copies' frames are one line-segment handle in the setup colours; with the view's
+    scale known, labels of agents side by side are moved apart (with leader lines), none
+    covering another, and the ego's stays above it."""
+    from workbench import layout
+
+    vs, scene = views_and_scene
+    d = SceneDrawer(server.scene, lambda k, ev: None)
+    lay = layout.copy_layout(focus_box(scene, 0, 30), 2, 1.5)
+    colors = {kind: rgb for kind, (rgb, _w) in MAP_STYLE.items()}
+    d.draw_map(map_drawables(scene, lay.box, lay.offsets, colors), lay.titles(["a", "b"]),
+               lay.frame_segments())
+    fr = d.overlays["frames"]
+    assert fr.visible and fr.points.shape == (8, 2, 3)
+    assert (fr.colors[:4] == layout.SETUP_COLORS[0]).all()
+    assert [h.text for h in d.setup_labels] == ["1: a", "2: b"]
+    d.draw_map({}, [])  # a replay: no frames, no titles
+    assert not fr.visible and not any(h.visible for h in d.setup_labels)
+
+    jam = {s: (f"veh{s} [planner_1]", np.array([0.5 * s, 0.3 * s, 1.5], np.float32))
+           for s in range(6)}
+    assert d.spread_labels(jam) == (jam, [])  # scale unknown: left as they are
+    d.metres_per_px = 0.3
+    out, leaders = d.spread_labels(jam)
+    lift = layout.LABEL_LIFT_PX * 0.3
+    assert out[0][1][1] == pytest.approx(jam[0][1][1] + lift)  # the ego (slot 0) stays
+    rects = []
+    for s, (text, pos) in out.items():
+        w, h = layout.label_size(text, 0.3, 0.9)
+        rects.append((pos[0] - w / 2, pos[1], pos[0] + w / 2, pos[1] + h))
+        np.testing.assert_allclose(pos[[0, 2]], jam[s][1][[0, 2]])  # moved along y only
+    assert layout.frames_overlap(np.array(rects)) >= -1e-6
+    assert len(leaders) == sum(abs(out[s][1][1] - jam[s][1][1] - lift) > 1e-6 for s in out)
+    assert leaders
+    copies = frame_drawables(vs, lay.offsets, 0, scene, 0)
+    d.draw_frame(copies)
+    assert d.overlays["leaders"].points.shape[1:] == (2, 3)
+
+
+def test_the_legend_is_built_from_the_drawing_constants():
+    from maple.rollout import planner_names
+    from workbench import layout, views
+    from workbench.app.drawing import LINE_THICKNESS
+    from workbench.app.legend import legend_html
+    from workbench.app.widgets import css
+    from workbench.rerun.schema import ROLE_COLORS
+
+    names = planner_names(3)
+    text = legend_html(names, ["default", "selector"])
+    want = [*ROLE_COLORS.tolist(), views.SELECTED_RGB.tolist(), views.COLLISION_RGB.tolist(),
+            *[rgb for rgb, _w in MAP_STYLE.values()], *views.PLANNER_PALETTE[:4].tolist(),
+            *layout.SETUP_COLORS[:2]]
+    for rgb in want:
+        assert css(tuple(int(v) for v in rgb)) in text, rgb
+    for name in [*names, "1: default", "2: selector", "lane centre", "background motion"]:
+        assert name in text, name
+    assert set(LINE_THICKNESS) == {"plans", "motion", "driven"}
