@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from maple.data.dataset import collate
-from maple.data.samples import make_sample, valid_windows
+from maple.data.samples import SceneCache, make_sample, valid_windows
 from maple.errors import MapleInputError
 from maple.rewards import RewardConfig
 from maple.rollout import rollout
@@ -285,7 +285,9 @@ def run_sweep(model: Any, sample_config: Any, scene: Scene, spec: SweepSpec,
                               f"t={start}", field="--agent")
     rc = reward_config or RewardConfig()
     scenes = [variant_scene(scene, start, spec.agent_id, spec.param, v) for v in spec.values]
-    samples = [make_sample(sc, start, sample_config) for sc in scenes]
+    cache = SceneCache.build(scene, sample_config)  # the variants share map and raster
+    samples = [make_sample(sc, start, sample_config, cache=cache.for_scene(sc))
+               for sc in scenes]
     if spec.param not in CATEGORICAL and not any(
             spec.agent_id in [str(a) for a in s.agent_ids] for s in samples):
         raise MapleInputError(f"agent {spec.agent_id!r} is not among the rollout's agent "
