@@ -1,0 +1,105 @@
+"""The failure browser's data: an eval folder's routes by DS with infractions, the scene and
+window of an infraction, the closed loop replayed up to it, the regression scene's note."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from maple.errors import MapleInputError
+from maple.eval.runner import PolicySpec, evaluate, write_report
+from maple.eval.sim import ConstantVelocityPolicy
+from maple.eval.suites import get_suite
+from maple.scene.io import load_scene, save_scene
+from workbench.failure_browser import EvalFolder, drive_until, regression_scene, window_before
+
+
+@pytest.fixture(scope="module")
+def cv_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval") / "smoke-cv"
+    spec = PolicySpec("cv")
+    outcomes = evaluate(get_suite("smoke"), spec)
+    write_report(out, "cv", spec, "smoke", outcomes, 1.0)
+    return out, outcomes
+
+
+def test_the_routes_come_sorted_by_driving_score_with_their_infractions(cv_run):
+    out, outcomes = cv_run
+    folder = EvalFolder.read(out)  # the folder or its results.json
+    assert folder.suite == "smoke" and folder.policy["kind"] == "cv"
+    ds = [r.driving_score for r in folder.rows]
+    assert ds == sorted(ds) and len(ds) == len(outcomes)
+    by_id = {o.record.route_id: o for o in outcomes}
+    for r in folder.rows:
+        rec = by_id[r.route_id].record
+        assert [(i.kind, i.t) for i in r.infractions] == sorted(
+            (e.kind.value, e.t) for e in rec.infractions)
+    assert "| route | DS |" in folder.table_markdown()
+    assert any(r.infractions for r in folder.rows), "cv should have an infraction on smoke"
+
+
+def test_an_infraction_opens_its_scene_before_it_and_the_drive_reaches_it(cv_run):
+    out, _ = cv_run
+    folder = EvalFolder.read(out / "results.json")
+    row = next(r for r in folder.rows if r.infractions)
+    inf = row.infractions[0]
+    scene = folder.scene(row.route_id)
+    want = next(r for r in get_suite("smoke") if r.route_id == row.route_id).load()
+    assert scene.meta.scene_id == want.meta.scene_id
+    np.testing.assert_array_equal(scene.agents.states, want.agents.states)
+    from maple.data.config import SampleConfig
+    from maple.data.samples import valid_windows
+
+    cfg = SampleConfig()
+    t = window_before(scene, inf.step, cfg)
+    wins = valid_windows(scene, cfg)
+    assert t in wins and (t <= inf.step - 10 or t == wins[0])
+    assert all(w > inf.step - 10 for w in wins if w > t)  # the latest such window
+    drive = drive_until(scene, ConstantVelocityPolicy(), inf.step)
+    assert len(drive.result.t) == inf.step + 1
+    kinds = {"collision_vehicle", "collision_pedestrian", "collision_static", "red_light",
+             "stop_sign"}
+    if inf.kind in kinds:  # the same event at the same time, replayed
+        got = [(e.kind, round(e.time, 3)) for e in drive.result.events]
+        assert (inf.kind, round(inf.t, 3)) in got, (inf, got)
+    assert drive.imagined is None  # constant velocity imagines nothing
+
+
+def test_a_maple_drive_has_the_imagination_of_its_last_replan(cv_run):
+    from maple.eval.policies import MaplePolicy
+    from tests.model.conftest import TINY_DATA, tiny_model
+
+    out, _ = cv_run
+    folder = EvalFolder.read(out)
+    scene = folder.scene(folder.rows[0].route_id)
+    torch.manual_seed(0)
+    drive = drive_until(scene, MaplePolicy(tiny_model().eval(), TINY_DATA), 23)
+    assert drive.imagined is not None and drive.imagined.step == 20  # replans every 5 steps
+
+
+def test_a_regression_scene_says_where_it_came_from(cv_run, tmp_path):
+    out, _ = cv_run
+    folder = EvalFolder.read(out)
+    row = next(r for r in folder.rows if r.infractions)
+    scene = regression_scene(folder.scene(row.route_id), folder, row, row.infractions[0],
+                             edits=2)
+    save_scene(scene, tmp_path / "reg.json")
+    back = load_scene(tmp_path / "reg.json")
+    assert back.meta.source == "edited"
+    note = back.meta.notes[-1]
+    assert row.route_id in note and row.infractions[0].kind in note and "2 edit(s)" in note
+
+
+def test_bad_eval_folders_are_refused(tmp_path):
+    (tmp_path / "cut").mkdir()
+    (tmp_path / "cut" / "results.json").write_text('{"suite": "smoke", "per_')
+    (tmp_path / "rows.json").write_text(json.dumps(
+        {"suite": "smoke", "per_route": [{"route_id": "A:1", "driving_score": "x"}]}))
+    for path, what in ((tmp_path, "no results.json"), (tmp_path / "cut", "not a results"),
+                       (tmp_path / "rows.json", r"per_route\[0\]: no driving_score")):
+        with pytest.raises(MapleInputError, match=what) as e:
+            EvalFolder.read(path)
+        assert e.value.field == "--eval"
