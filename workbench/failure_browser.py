@@ -180,6 +180,22 @@ def drive_until(scene: Scene, policy: Any, step: int, *, agents: str = "reactive
     return DriveUntil(int(step), result, imagined[-1] if imagined else None)
 
 
+def closed_loop_scene(scene: Scene, drive: DriveUntil) -> Scene:
+    """``scene`` with every agent's states and validity up to ``drive.step`` replaced by the
+    simulated ones (the closed loop as it happened; after that step the log, unchanged), so
+    that the workbench's window at a replan step before the infraction starts from what the
+    simulator had, not from the log. Noted in ``meta.notes``."""
+    r = drive.result
+    n = min(int(drive.step) + 1, r.agent_states.shape[1], scene.num_steps)
+    ag = scene.agents.select(slice(None))  # a copy
+    ag.states[:, :n] = r.agent_states[:, :n]
+    ag.valid[:, :n] = r.agent_valid[:, :n]
+    meta = dataclasses.replace(scene.meta, notes=[
+        *scene.meta.notes, f"steps 0..{n - 1}: the closed loop of maple eval (simulated), "
+        "the log after"])
+    return dataclasses.replace(scene, agents=ag, meta=meta)
+
+
 def regression_scene(scene: Scene, folder: EvalFolder, row: RouteRow,
                      infraction: Infraction | None, edits: int = 0) -> Scene:
     """``scene`` (edited or not) as a regression scene: source ``edited`` when edited, and a
@@ -193,5 +209,6 @@ def regression_scene(scene: Scene, folder: EvalFolder, row: RouteRow,
     return dataclasses.replace(scene, meta=meta)
 
 
-__all__ = ["DriveUntil", "EvalFolder", "Infraction", "RouteRow", "drive_until",
+__all__ = ["DriveUntil", "EvalFolder", "Infraction", "RouteRow", "closed_loop_scene",
+           "drive_until",
            "regression_scene", "window_before"]

@@ -103,3 +103,43 @@ def test_bad_eval_folders_are_refused(tmp_path):
         with pytest.raises(MapleInputError, match=what) as e:
             EvalFolder.read(path)
         assert e.value.field == "--eval"
+
+
+def test_the_workbench_window_at_a_replan_replays_the_imagination(cv_run):
+    """The closed loop put into the scene (``closed_loop_scene``) and opened at the last replan
+    before the infraction: the workbench's own rollout there is the policy's imagined one."""
+    from maple.data.samples import valid_windows
+    from maple.eval.policies import MaplePolicy
+    from tests.model.conftest import TINY_DATA, tiny_model
+    from workbench.failure_browser import closed_loop_scene
+    from workbench.sample_view import sample_view
+    from workbench.session import LoadedModel, Session, Setup
+
+    out, _ = cv_run
+    folder = EvalFolder.read(out)
+    row = next(r for r in folder.rows if r.infractions)
+    scene = folder.scene(row.route_id)
+    torch.manual_seed(0)
+    model = tiny_model().eval()
+    step = row.infractions[0].step
+    drive = drive_until(scene, MaplePolicy(model, TINY_DATA), step)
+    im = drive.imagined
+    assert im is not None and im.step <= step
+    opened = closed_loop_scene(scene, drive)
+    np.testing.assert_array_equal(opened.agents.states[:, : step + 1],
+                                  drive.result.agent_states[:, : step + 1])
+    np.testing.assert_array_equal(opened.agents.states[:, step + 1:],
+                                  scene.agents.states[:, step + 1:])
+    assert im.step in valid_windows(opened, TINY_DATA)
+    ses = Session({"tiny": LoadedModel("tiny", model, TINY_DATA, False, "test")}, opened)
+    ses.set_setups([Setup("default", model="tiny")])
+    ses.set_t(im.step)
+    v = sample_view(ses.run()["default"])
+    compared = 0
+    for a, aid in enumerate(im.agent_ids):
+        if aid and aid in v.agent_ids:
+            b = v.agent_ids.index(aid)
+            ok = im.valid[:, a]
+            np.testing.assert_allclose(v.positions[0, ok, b], im.states[ok, a, :2], atol=1e-4)
+            compared += 1
+    assert compared >= 3
