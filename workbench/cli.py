@@ -299,6 +299,9 @@ def serve(
              "here).")] = Path("out/scenes"),
     recording: Annotated[Path | None, typer.Option(
         help="A .rrd recording to offer for replay first.")] = None,
+    eval_: Annotated[Path | None, typer.Option(
+        "--eval", help="A maple eval output folder for the Failures tab (its routes by "
+        "driving score with their infractions).")] = None,
     recordings: Annotated[Path, typer.Option(
         help="Recordings folder (the picker's choices; comparisons are exported here).")
     ] = Path("out/recordings"),
@@ -374,8 +377,13 @@ def serve(
         typer.echo("warning: --allow-any-origin: any web page open in the browser can drive "
                    "the workbench", err=True)
     try:
+        if eval_ is not None:
+            from workbench.failure_browser import EvalFolder
+
+            EvalFolder.read(eval_)  # a clear error now, not in the page
         wb = WorkbenchApp(models, scenes_dir=scenes, recordings_dir=recordings,
                           recording=recording, scene=first, host=host, port=port,
+                          eval_dir=eval_,
                           allow_origins=allow_origin or (), allow_any_origin=allow_any_origin)
     except OSError as err:
         raise MapleInputError(f"cannot serve on {host}:{port}: {err.strerror or err}",

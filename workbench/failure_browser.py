@@ -110,12 +110,12 @@ class EvalFolder:
                               source=self.path, field="route")
 
     def table_markdown(self, limit: int = 40) -> str:
-        """The worst ``limit`` routes as a markdown table (DS, RC, termination, infractions)."""
-        lines = ["| route | DS | RC (%) | end | infractions |", "|---|---:|---:|---|---|"]
+        """The worst ``limit`` routes as a markdown table narrow enough for a side panel:
+        route, DS, and its infractions (kind and time)."""
+        lines = ["| route | DS | infractions |", "|---|---:|---|"]
         for r in self.rows[:limit]:
-            inf = "; ".join(i.label() for i in r.infractions) or "none"
-            lines.append(f"| {r.route_id} | {r.driving_score:.1f} | {r.route_completion:.0f} "
-                         f"| {r.termination} | {inf} |")
+            inf = ", ".join(f"{i.kind} {i.t:.1f} s" for i in r.infractions) or "none"
+            lines.append(f"| {r.route_id} | {r.driving_score:.0f} | {inf} |")
         return "\n".join(lines)
 
 

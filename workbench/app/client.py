@@ -37,6 +37,7 @@ from workbench.action_queue import ActionQueue
 from workbench.app.compare_panel import ComparePanel
 from workbench.app.drawing import MAP_COLORS, SceneDrawer
 from workbench.app.edit_panel import EditPanel
+from workbench.app.failures_panel import FailuresPanel
 from workbench.app.pipeline import Redraw, RerunPipeline
 from workbench.app.replay_panel import ReplayPanel
 from workbench.app.scene_panel import ScenePanel
@@ -120,6 +121,8 @@ class ClientView:
             self.compare = ComparePanel(self, compare_tab)
         with tabs.add_tab("Recordings"):
             self.replay_panel = ReplayPanel(self)
+        with tabs.add_tab("Failures"):
+            self.failures = FailuresPanel(self)
 
     def _model_note(self) -> str:
         app = self.app

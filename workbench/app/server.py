@@ -43,7 +43,8 @@ class WorkbenchApp:
     ``models`` name -> :class:`LoadedModel` (the first is the default setups' model);
     ``scenes_dir`` the scene browser's folder (also where edited scenes are saved);
     ``recordings_dir`` the recordings picker's folder (also where comparisons are exported);
-    ``recording`` a recording to offer first; ``scene`` the first scene of every client (None:
+    ``recording`` a recording to offer first; ``eval_dir`` a ``maple eval`` output folder for
+    the Failures tab; ``scene`` the first scene of every client (None:
     the first file of ``scenes_dir`` of at most :data:`FIRST_SCENE_MAX_BYTES`, else a
     generated one); ``allow_origins`` / ``allow_any_origin``: the web pages besides the
     served one that may connect (:class:`workbench.web_server.OriginPolicy`). The address is
@@ -54,7 +55,7 @@ class WorkbenchApp:
                  recordings_dir: str | Path, recording: str | Path | None = None,
                  scene: Scene | None = None, host: str = "127.0.0.1", port: int = 8080,
                  verbose: bool = False, allow_origins: Sequence[str] = (),
-                 allow_any_origin: bool = False):
+                 allow_any_origin: bool = False, eval_dir: str | Path | None = None):
         if not models:
             raise ValueError("the workbench needs at least one model")
         check_bind(host)  # viser hangs on an address it cannot bind
@@ -70,6 +71,7 @@ class WorkbenchApp:
                 raise MapleInputError(f"cannot use it as a folder: {err.strerror or err}",
                                       source=folder, field=flag) from None
         self.recording = None if recording is None else Path(recording).resolve()
+        self.eval_dir = None if eval_dir is None else Path(eval_dir)
         self.host, self.warning = host, None
         if not is_loopback(host):
             self.warning = (f"bound to {host}: the workbench is reachable from other machines "

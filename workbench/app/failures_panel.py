@@ -1,0 +1,142 @@
+"""The Failures tab of a workbench tab: an eval output folder's routes by driving score with
+their infractions; opening an infraction loads that route's scene with the closed loop as it
+was driven up to it and the window start at the policy's last replan before it (so the
+rollout shown is the model's imagination there: :mod:`workbench.failure_browser`); "save as
+regression scene" writes the (edited) scene to the scenes folder with a note of its origin.
+
+:class:`FailuresPanel` holds the tab's widgets; ``view`` is the
+:class:`~workbench.app.client.ClientView` it belongs to.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from maple.errors import MapleInputError
+from workbench.edits import safe_path, save_scene_json
+from workbench.failure_browser import (
+    EvalFolder,
+    Infraction,
+    RouteRow,
+    closed_loop_scene,
+    drive_until,
+    regression_scene,
+    window_before,
+)
+from workbench.tempfiles import write_error
+
+NONE = "(load an eval folder)"
+
+
+class FailuresPanel:
+    """The Failures tab (built inside the current GUI container)."""
+
+    def __init__(self, view: Any):
+        self.v = view
+        gui, app = view.client.gui, view.app
+        q = view.queued
+        self.folder: EvalFolder | None = None
+        self.opened: tuple[RouteRow, Infraction] | None = None
+        self.path = gui.add_text(
+            "Eval folder", str(app.eval_dir or ""),
+            hint="A maple eval output folder (its results.json), e.g. out/eval/b2d-lite-maple.")
+        gui.add_button("Load eval", hint="Read the folder's routes and infractions."
+                       ).on_click(q(self.load, "eval"))
+        self.table = gui.add_markdown("")
+        self.pick = gui.add_dropdown(
+            "Infraction", [NONE], hint="An infraction of a route (worst driving score first).")
+        gui.add_button("Open infraction", hint="Load its route's scene as driven in closed loop "
+                       "up to it, the window at the last replan before it."
+                       ).on_click(q(self.open, "open-failure"))
+        self.note = gui.add_markdown("")
+        self.save_name = gui.add_text("Regression name", "regression.json",
+                                      hint="File name in the scenes folder.")
+        gui.add_button("Save as regression scene", hint="Write the scene shown (with your "
+                       "edits) to the scenes folder, noting the run, route and infraction."
+                       ).on_click(q(self.save, "save-regression"))
+
+    def _choices(self) -> list[tuple[str, RouteRow, Infraction]]:
+        out = []
+        for r in self.folder.rows if self.folder else ():
+            for k, inf in enumerate(r.infractions):
+                out.append((f"{r.route_id} (DS {r.driving_score:.0f}) #{k + 1}: {inf.label()}",
+                            r, inf))
+        return out
+
+    def load(self) -> None:
+        text = str(self.path.value).strip()
+        if not text:
+            raise MapleInputError("give an eval folder (a maple eval --out folder)",
+                                  field="eval folder")
+        self.folder = EvalFolder.read(Path(text).expanduser())
+        choices = self._choices()
+        self.pick.options = [c[0] for c in choices] or ["(no infraction in this run)"]
+        self.table.content = (f"**{self.folder.path}** (suite `{self.folder.suite}`, policy "
+                              f"`{self.folder.policy.get('kind', '?')}`): "
+                              f"{len(self.folder.rows)} routes, worst first\n\n"
+                              + self.folder.table_markdown(limit=15))
+        self.v.info(f"read {len(self.folder.rows)} routes, {len(choices)} infractions")
+
+    def _policy(self) -> Any:
+        """The run's policy: MAPLE on the workbench's first model (it imagines), else the
+        rule-based policy the run used."""
+        kind = self.folder.policy.get("kind", "maple")
+        if kind == "maple":
+            from maple.eval.policies import MaplePolicy
+
+            lm = next(iter(self.v.app.models.values()))
+            return MaplePolicy(lm.model, lm.sample,
+                               ego_mode=self.folder.policy.get("ego_mode", "command"))
+        from maple.eval.runner import PolicySpec
+
+        return PolicySpec(kind).check().build()
+
+    def open(self) -> None:
+        pick = {c[0]: c for c in self._choices()}.get(self.pick.value)
+        if self.folder is None or pick is None:
+            raise MapleInputError("load an eval folder and pick an infraction first",
+                                  field="infraction")
+        _, row, inf = pick
+        scene = self.folder.scene(row.route_id)
+        pol = self.folder.policy
+        drive = drive_until(scene, self._policy(), inf.step,
+                            agents=pol.get("agents", "reactive"),
+                            replan_hz=float(pol.get("replan_hz", 2.0)))
+        opened = closed_loop_scene(scene, drive)
+        ses = self.v.session
+        ses.load(opened)
+        wins = ses.windows()
+        im = drive.imagined
+        t = im.step if im is not None and im.step in wins else window_before(
+            opened, inf.step, ses.sample_config)
+        ses.set_t(t)
+        self.opened = (row, inf)
+        self.v.selected = inf.detail if inf.detail in opened.agents.ids else None
+        dt = float(opened.meta.dt)
+        self.note.content = (
+            f"Opened **{row.route_id}** at window t = {t} ({t * dt:.1f} s): the closed loop as "
+            f"driven up to the infraction ({inf.label()}); "
+            + ("the rollout shown is the model's imagination at its replan there."
+               if im is not None and t == im.step else
+               f"`{pol.get('kind')}` imagines nothing: the rollout shown is the workbench "
+               "model's from that state."))
+        self.v.info(f"opened {row.route_id}: {inf.label()}")
+        self.v.changed(camera=True)
+
+    def save(self) -> None:
+        if self.folder is None or self.opened is None:
+            raise MapleInputError("open an infraction first", field="regression name")
+        app, ses = self.v.app, self.v.session
+        target = safe_path(self.save_name.value, app.scenes_dir)
+        row, inf = self.opened
+        scene = regression_scene(ses.scene, self.folder, row, inf, len(ses.history.edits))
+        try:
+            path = save_scene_json(scene, target, app.scenes_dir)
+        except OSError as err:
+            raise write_error(err, target, "regression name") from None
+        self.v.scene_panel.refresh_files()
+        self.v.info(f"saved regression scene `{path.relative_to(app.scenes_dir)}`")
+
+
+__all__ = ["FailuresPanel"]
