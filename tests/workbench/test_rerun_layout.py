@@ -150,9 +150,26 @@ def test_cli_recordings_layout(workbench_recording, train_recording):
     check_layout(path, "rollout_step", keys)
 
 
-def _shoot(browser, path: Path, png: Path, wait_s: float = 45.0) -> list[str]:
+def _drawn(shot: bytes) -> tuple[bool, str]:
+    changed, colours = canvas_stats(shot)
+    # the welcome page or a blank canvas has a few hundred colours; a layout of views, plots
+    # and a map drawn by the software rasteriser thousands
+    if not (changed > 0.05 and colours > 2000):
+        return False, f"a blank page ({changed}, {colours})"
+    # the top-down view (the left part of the page) frames the ego: its red box and label
+    ego = colour_pixels(shot, tuple(ROLE_COLORS[0]), tolerance=25, right=0.45)
+    if ego <= 50:
+        return False, f"the ego is not in the top-down view ({ego} red pixels)"
+    return True, ""
+
+
+def _shoot(browser, path: Path, png: Path, first_s: float = 30.0, limit_s: float = 180.0
+           ) -> list[str]:
     """Screenshot of ``path`` in the web viewer; returns the page's console errors. The viewer
-    draws everything (text included) on its canvas, so the checks are on the pixels."""
+    draws everything (text included) on its canvas, so the checks are on the pixels. It loads,
+    streams the data and draws in the software rasteriser at its own pace (slower on a loaded
+    machine): screenshots are taken every 10 s after ``first_s`` until one shows the layout
+    drawn, for at most ``limit_s``; the last one is kept."""
     page = browser.new_page(viewport={"width": 1600, "height": 1000})
     errors: list[str] = []
     page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
@@ -160,18 +177,18 @@ def _shoot(browser, path: Path, png: Path, wait_s: float = 45.0) -> list[str]:
     try:
         with serve_web(path) as url:
             page.goto(url)
-            time.sleep(wait_s)  # the viewer loads, streams the data, the software rasteriser
+            t0 = time.monotonic()
+            time.sleep(first_s)
             ARTIFACTS.mkdir(parents=True, exist_ok=True)
-            shot = page.screenshot(path=str(png), timeout=180_000)
+            while True:
+                shot = page.screenshot(path=str(png), timeout=180_000)
+                ok, why = _drawn(shot)
+                if ok or time.monotonic() - t0 > limit_s:
+                    break
+                time.sleep(10.0)
     finally:
         page.close()
-    changed, colours = canvas_stats(shot)
-    # the welcome page or a blank canvas has a few hundred colours; a layout of views, plots
-    # and a map drawn by the software rasteriser thousands
-    assert changed > 0.05 and colours > 2000, f"{png.name}: a blank page ({changed}, {colours})"
-    # the top-down view (the left part of the page) frames the ego: its red box and label
-    ego = colour_pixels(shot, tuple(ROLE_COLORS[0]), tolerance=25, right=0.45)
-    assert ego > 50, f"{png.name}: the ego is not in the top-down view ({ego} red pixels)"
+    assert ok, f"{png.name}: {why}"
     return errors
 
 
