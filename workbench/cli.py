@@ -79,8 +79,7 @@ def record(
     from maple.data.dataset import collate
     from maple.data.samples import make_sample, valid_windows
     from maple.rollout import rollout
-    from workbench.rerun.rollout_logger import RolloutLogger
-    from workbench.tempfiles import new_temp, replace_temp, write_error
+    from workbench.rerun.rollout_logger import recording_file
 
     if out.suffix != ".rrd":
         raise MapleInputError("the output must be a .rrd file", source=out)
@@ -114,29 +113,20 @@ def record(
                               f"{wins[-1]})", field="--t")
     batch = collate([make_sample(sc, start, data)])
     gen = torch.Generator().manual_seed(seed)
-    tmp = None
-    try:
-        tmp = new_temp(out)  # O_EXCL beside the output; renamed over it when complete
-        with RolloutLogger(tmp) as log:
-            log.log_map(sc)
-            for i, (text, kw) in enumerate(zip(setups, parsed, strict=True)):
-                kw = dict(kw)
-                k = kw.pop("planner")
-                po = None if k is None else torch.full((1, batch.num_reactive), k)
-                with torch.no_grad():
-                    tr = rollout(model, batch, planner_override=po, generator=gen, **kw)
-                name = "".join(c if c.isalnum() else "_" for c in text) or f"setup{i}"
-                log.log_trace(tr.detach(), train_step=i, prefix=name)
-                r = tr.rewards
-                typer.echo(f"{text}: return {float(r.total[0]):.2f}, collisions "
-                           f"{int(tr.collision[0, :, 1:].any(-1).sum())}, min TTC "
-                           f"{float(tr.ttc[0, :, 1:].min()):.2f} s")
-        replace_temp(tmp, out)
-    except OSError as err:
-        raise write_error(err, out, "--out") from None
-    finally:
-        if tmp is not None:
-            tmp.unlink(missing_ok=True)
+    with recording_file(out, "--out") as log:  # a temporary file, renamed when complete
+        log.log_map(sc)
+        for i, (text, kw) in enumerate(zip(setups, parsed, strict=True)):
+            kw = dict(kw)
+            k = kw.pop("planner")
+            po = None if k is None else torch.full((1, batch.num_reactive), k)
+            with torch.no_grad():
+                tr = rollout(model, batch, planner_override=po, generator=gen, **kw)
+            name = "".join(c if c.isalnum() else "_" for c in text) or f"setup{i}"
+            log.log_trace(tr.detach(), train_step=i, prefix=name)
+            r = tr.rewards
+            typer.echo(f"{text}: return {float(r.total[0]):.2f}, collisions "
+                       f"{int(tr.collision[0, :, 1:].any(-1).sum())}, min TTC "
+                       f"{float(tr.ttc[0, :, 1:].min()):.2f} s")
     typer.echo(f"wrote {out} ({len(setups)} setups of {sc.meta.scene_id} at t={start})")
 
 
@@ -227,25 +217,15 @@ def _model(checkpoint: Path | None, trust_config: bool):
 
 def _sweep_recording(result, scene, path: Path) -> None:
     """One trace per variant (``train_step`` = its index) in a Rerun recording at ``path``."""
-    from workbench.rerun.rollout_logger import RolloutLogger
-    from workbench.tempfiles import new_temp, replace_temp, write_error
+    from workbench.rerun.rollout_logger import recording_file
 
-    tmp = None
-    try:
-        tmp = new_temp(path)
-        with RolloutLogger(tmp) as log:
-            log.log_map(scene)
-            for k, v in enumerate(result.values):
-                label = "".join(c if c.isalnum() or c in "-." else "_"
-                                for c in result.spec.label(float(v)))
-                log.log_trace(result.trace, train_step=k, sample=k,
-                              prefix=f"{result.spec.param}_{label}")
-        replace_temp(tmp, path)
-    except OSError as err:
-        raise write_error(err, path, "--rrd") from None
-    finally:
-        if tmp is not None:
-            tmp.unlink(missing_ok=True)
+    with recording_file(path, "--rrd") as log:
+        log.log_map(scene)
+        for k, v in enumerate(result.values):
+            label = "".join(c if c.isalnum() or c in "-." else "_"
+                            for c in result.spec.label(float(v)))
+            log.log_trace(result.trace, train_step=k, sample=k,
+                          prefix=f"{result.spec.param}_{label}")
 
 
 def _has_display() -> bool:

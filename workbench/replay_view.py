@@ -142,18 +142,9 @@ def map_segments(m: MapData | None, box: tuple[float, float, float, float],
     """A recorded map (None: the recording has none) inside ``box`` repeated at every offset
     (n, 2), as :func:`workbench.views.map_drawables` draws a scene's: kind -> (segments
     (N, 2, 3) float32, colours (N, 2, 3) uint8)."""
-    out = {}
-    for kind, rgb in colors.items():
-        strips = [] if m is None else [np.c_[p, np.zeros(len(p))]
-                                       for p in m.polylines.get(kind, [])]
-        segs, cols = views.strips_to_segments(views.clip_strips(strips, box), rgb)
-        if len(segs):
-            shift = np.zeros((len(offsets), 1, 1, 3), np.float32)
-            shift[:, 0, 0, :2] = offsets
-            segs = (segs[None] + shift).reshape(-1, 2, 3)
-            cols = np.ascontiguousarray(np.tile(cols, (len(offsets), 1, 1)))
-        out[kind] = (segs, cols)
-    return out
+    strips = {} if m is None else {kind: [np.c_[p, np.zeros(len(p))] for p in lines]
+                                   for kind, lines in m.polylines.items()}
+    return views.strip_drawables(strips, box, offsets, colors)
 
 
 def trace_choices(data: RecordingData, max_side_by_side: int = 4) -> dict[str, list[int]]:

@@ -457,15 +457,15 @@ def frame_drawables(views: Sequence[SampleView], offsets: np.ndarray, step: int,
     return out
 
 
-def map_drawables(scene: Scene, box: tuple[float, float, float, float], offsets: np.ndarray,
-                  colors: Mapping[str, Any]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """The map inside ``box`` (:func:`focus_box`) repeated at every offset (n, 2): kind (the
-    keys of ``colors``, from :data:`MAP_ARRAY_KINDS`) -> (segments (N, 2, 3) float32, colours
-    (N, 2, 3) uint8 in that kind's colour)."""
-    arrays = map_arrays(scene)
+def strip_drawables(strips: Mapping[str, list[np.ndarray]], box: tuple[float, float, float,
+                    float], offsets: np.ndarray, colors: Mapping[str, Any]
+                    ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Line strips per kind (``strips[kind]``, (n, 3) each; a missing kind is empty) inside
+    ``box`` repeated at every offset (n, 2): kind (the keys of ``colors``) -> (segments
+    (N, 2, 3) float32, colours (N, 2, 3) uint8 in that kind's colour)."""
     out = {}
     for kind, rgb in colors.items():
-        segs, cols = strips_to_segments(clip_strips(arrays[kind], box), rgb)
+        segs, cols = strips_to_segments(clip_strips(list(strips.get(kind, [])), box), rgb)
         if len(segs):
             shift = np.zeros((len(offsets), 1, 1, 3), np.float32)
             shift[:, 0, 0, :2] = offsets
@@ -473,3 +473,11 @@ def map_drawables(scene: Scene, box: tuple[float, float, float, float], offsets:
             cols = np.ascontiguousarray(np.tile(cols, (len(offsets), 1, 1)))
         out[kind] = (segs, cols)
     return out
+
+
+def map_drawables(scene: Scene, box: tuple[float, float, float, float], offsets: np.ndarray,
+                  colors: Mapping[str, Any]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The map inside ``box`` (:func:`focus_box`) repeated at every offset (n, 2): kind (the
+    keys of ``colors``, from :data:`MAP_ARRAY_KINDS`) -> (segments (N, 2, 3) float32, colours
+    (N, 2, 3) uint8 in that kind's colour)."""
+    return strip_drawables(map_arrays(scene), box, offsets, colors)

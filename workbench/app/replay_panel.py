@@ -42,7 +42,6 @@ from workbench.replay_view import (
     trace_view,
 )
 from workbench.sample_view import SampleView
-from workbench.tempfiles import new_temp, replace_temp, write_error
 
 HINTS = {
     "file": "A .rrd recording: the one given with --recording, or one of the --recordings "
@@ -174,27 +173,18 @@ class ReplayPanel:
     def export(self) -> None:
         """Write the current comparison to the recordings folder (through a new temporary
         file beside it, :mod:`workbench.tempfiles`) and send the browser a copy."""
-        from workbench.rerun.rollout_logger import RolloutLogger
+        from workbench.rerun.rollout_logger import recording_file
 
         v = self.v
         path = safe_path(self.export_name.value, v.app.recordings_dir, (".rrd",))
         if path.is_dir():
             raise MapleInputError(f"{path.name!r} is a folder", field="export as")
         traces = v.session.run()
-        tmp = None
-        try:
-            tmp = new_temp(path)
-            with RolloutLogger(tmp) as rl:
-                rl.log_map(v.session.scene)
-                for name, tr in traces.items():
-                    rl.log_trace(tr, train_step=0, prefix=_prefix(name))
-            data = tmp.read_bytes()
-            replace_temp(tmp, path)
-        except OSError as err:
-            raise write_error(err, path, "export as") from None
-        finally:
-            if tmp is not None:
-                tmp.unlink(missing_ok=True)
+        with recording_file(path, "export as") as rl:
+            rl.log_map(v.session.scene)
+            for name, tr in traces.items():
+                rl.log_trace(tr, train_step=0, prefix=_prefix(name))
+        data = path.read_bytes()
         set_options(self.rec_file, self._recordings())
         v.client.send_file_download(path.name, data, save_immediately=True)
         v.info(f"exported `{path.name}` to the recordings folder")

@@ -10,7 +10,8 @@ The entity paths are listed in :mod:`workbench.rerun`; the layout is
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -446,4 +447,25 @@ class _Ctx:
     sim: np.ndarray | None
 
 
-__all__ = ["RolloutLogger"]
+@contextmanager
+def recording_file(path: str | Path, field: str) -> Iterator[RolloutLogger]:
+    """A :class:`RolloutLogger` writing a new temporary file beside ``path``
+    (:func:`maple.fileio.new_temp`), renamed over ``path`` when the block ends without an
+    error; otherwise removed (``path`` is left as it was). An ``OSError`` becomes the one-line
+    error naming ``path`` and the flag ``field`` (:func:`workbench.tempfiles.write_error`)."""
+    from workbench.tempfiles import new_temp, replace_temp, write_error
+
+    tmp = None
+    try:
+        tmp = new_temp(path)
+        with RolloutLogger(tmp) as log:
+            yield log
+        replace_temp(tmp, path)
+    except OSError as err:
+        raise write_error(err, Path(path), field) from None
+    finally:
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
+
+
+__all__ = ["recording_file", "RolloutLogger"]
