@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -248,17 +248,24 @@ def offset_frames(box: Sequence[float], offsets: np.ndarray) -> np.ndarray:
 
 def copy_drawables(vs: Sequence[SampleView], offsets: np.ndarray, frames: np.ndarray,
                    step: int, scene: Scene, t: int, selected: str | None = None,
-                   all_labels: bool = False, label_height: float = 1.5
+                   all_labels: bool = False, label_height: float = 1.5,
+                   extra: Sequence[Mapping[str, tuple[np.ndarray, np.ndarray]]] | None = None
                    ) -> list[views.CopyDrawables]:
     """:func:`~workbench.views.frame_drawables` of every copy (``offsets`` (n, 2), e.g. a
     :class:`CopyLayout`'s), clipped to its frame (``frames`` (n, 4), :func:`clip_copy`), with
     labels for the ego and the ``selected`` agent only (any agent:
     its id, with its planner when it has one), or for every controlled agent too when
     ``all_labels``. viser 1.1 sends the server no hover events, so a label cannot appear on
-    hover: the selection (a click or the Edit tab's picker) shows one instead."""
+    hover: the selection (a click or the Edit tab's picker) shows one instead. ``extra``
+    (one mapping per copy, world coordinates before the copy's offset): more line kinds,
+    moved to the copy and clipped with it (the Closed loop tab's imagined paths)."""
     copies = views.frame_drawables(list(vs), offsets, step, scene, t, selected, label_height)
     out = []
-    for c, v, rect in zip(copies, vs, frames, strict=True):
+    for k, (c, v, rect) in enumerate(zip(copies, vs, frames, strict=True)):
+        for kind, (segs, cols) in (extra[k] if extra is not None else {}).items():
+            shift = np.zeros(3, np.float32)
+            shift[:2] = offsets[k]
+            c.lines[kind] = (np.asarray(segs, np.float32).reshape(-1, 2, 3) + shift, cols)
         keep = {s: lab for s, lab in c.labels.items()
                 if all_labels or v.roles[s] == 0 or v.agent_ids[s] == selected}
         if selected is not None and selected in c.ids and selected in v.agent_ids:

@@ -361,10 +361,12 @@ class ClientView:
 
     def _frame(self, step: int) -> list[views.CopyDrawables]:
         assert self.drawn_scene is not None and self.box is not None
+        rep = self.replay
+        extra = rep.overlay(step) if rep is not None and rep.overlay is not None else None
         return layout.copy_drawables(list(self.views.values()), self.offsets,
                                      layout.offset_frames(self.box, self.offsets), step,
                                      self.drawn_scene, self.drawn_t, self.selected,
-                                     bool(self.scene_panel.all_labels.value))
+                                     bool(self.scene_panel.all_labels.value), extra=extra)
 
     def draw_frame(self) -> None:
         """Redraw the drawn state at the step slider's frame (its callback)."""

@@ -29,8 +29,10 @@ MAP_STYLE: dict[str, tuple[tuple[int, int, int], float]] = {
     "stop_lines": ((230, 40, 40), 0.3)}
 """Map kind -> (colour, line thickness)."""
 MAP_COLORS = {kind: rgb for kind, (rgb, _width) in MAP_STYLE.items()}
-LINE_THICKNESS = {"plans": 0.25, "motion": 0.12, "driven": 0.12}
-"""Trajectory kind (:func:`~workbench.views.trajectory_segments`) -> line thickness (m)."""
+LINE_THICKNESS = {"plans": 0.25, "motion": 0.12, "driven": 0.12, "imagined": 0.18,
+                  "simulated": 0.12}
+"""Trajectory kind (:func:`~workbench.views.trajectory_segments`; ``imagined`` /
+``simulated``: the Closed loop tab's overlay) -> line thickness (m)."""
 LABEL_SCALE = 0.9
 """``font_screen_scale`` of the agents' labels (an em of about 11 CSS px)."""
 TITLE_SCALE = 1.3

@@ -19,6 +19,7 @@ enables them again and requests a live redraw.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from maple.errors import MapleInputError
+from maple.scene.types import Scene
 from workbench import layout, views
 from workbench.app.drawing import MAP_COLORS
 from workbench.app.files import list_files
@@ -71,6 +73,23 @@ class Replay:
     views: dict[str, SampleView]
     box: tuple[float, float, float, float]
     map: Any
+    scene: Scene | None = None
+    """A live scene whose map and lights are drawn instead of a recorded map (the Edit tab's
+    sweep variants, the Closed loop tab's drives)."""
+    t: int = 0
+    """The scene step of frame 0 (the lights of ``scene`` at frame d: ``t + d * stride``)."""
+    banner: str | None = None
+    """The banner's text (None: "Replaying FILE: LABEL")."""
+    title_suffix: str = " (replay)"
+    table_note: str | None = None
+    """Markdown above the Compare table (None: "Replayed from FILE")."""
+    overlay: Callable[[int], list[dict[str, tuple[np.ndarray, np.ndarray]]]] | None = None
+    """Frame d -> extra line kinds per copy (world coordinates, before the copy's offset),
+    e.g. the Closed loop tab's imagined paths; every frame gives the same kinds."""
+    on_frame: Callable[[int], None] | None = None
+    """Called with the frame drawn (under the view's lock, in its atomic batch)."""
+    time_label: Callable[[int], str] | None = None
+    """Frame d -> the text under the sliders (None: "replay · rollout step d / N")."""
 
     @property
     def frames(self) -> int:
@@ -195,19 +214,22 @@ class ReplayPanel:
         """The banner, the status, the tab's text; the live-only controls disabled."""
         v = self.v
         names = ", ".join(f"`{n}`" for n in rep.views)
-        text = (f"**Replaying `{rep.file}`: {rep.label}** — live controls disabled; "
-                "**Back to live scene** (Recordings tab) returns to the live scene.")
+        text = rep.banner or (f"**Replaying `{rep.file}`: {rep.label}** — live controls "
+                              "disabled; **Back to live scene** (Recordings tab) returns to "
+                              "the live scene.")
         banner = getattr(v, "banner", None)
         if banner is not None:
             banner.content = text
             banner.visible = True
-        v.info(f"Replaying `{rep.file}`: {rep.label} (live controls disabled).")
-        td = rep.traces[0]
-        self.rec_md.content = (
-            f"Replaying `{rep.file}`: {names} of scene `{td.scene}` (train step "
-            f"{td.train_step}), {td.group_size} group member(s) (member 0 drawn), "
-            f"{rep.frames} frames. Not in the recording, left empty: "
-            + ", ".join(NOT_RECORDED) + ".")
+        if rep.banner is None:
+            v.info(f"Replaying `{rep.file}`: {rep.label} (live controls disabled).")
+        if rep.traces:
+            td = rep.traces[0]
+            self.rec_md.content = (
+                f"Replaying `{rep.file}`: {names} of scene `{td.scene}` (train step "
+                f"{td.train_step}), {td.group_size} group member(s) (member 0 drawn), "
+                f"{rep.frames} frames. Not in the recording, left empty: "
+                + ", ".join(NOT_RECORDED) + ".")
         handles = [*getattr(v.edit, "live_controls", []),
                    *getattr(v.compare, "live_controls", []),
                    *getattr(v.scene_panel, "live_controls", []), v.scene_panel.window]
@@ -217,19 +239,25 @@ class ReplayPanel:
                 self._disabled.append(h)
 
     def _show_time(self, rep: Replay, d: int) -> None:
+        if rep.time_label is not None:
+            self.v.scene_panel.time_md.content = rep.time_label(d)
+            return
         dt = next(iter(rep.views.values())).dt
         self.v.scene_panel.time_md.content = (f"replay · rollout step {d} / {rep.frames - 1} "
                                               f"(+{d * dt:.1f} s)")
 
-    def show(self, rep: Replay) -> None:
+    def show(self, rep: Replay, fit: bool = True) -> None:
         """Draw ``rep`` as a live redraw is drawn: its copies laid out as setups (the map,
         titles and frames), the frame at the step slider, the Compare table and plots; then
-        fit the camera."""
+        fit the camera (unless not ``fit``: the next variant of a sweep keeps the user's
+        view)."""
         v = self.v
         vs = rep.views
         t0 = time.perf_counter()
         lay = layout.copy_layout(rep.box, len(vs), v._fov_aspect()[1])
-        lines = map_segments(rep.map, rep.box, lay.offsets, MAP_COLORS)
+        lines = (map_segments(rep.map, rep.box, lay.offsets, MAP_COLORS) if rep.scene is None
+                 else views.map_drawables(rep.scene, rep.box, lay.offsets, MAP_COLORS))
+        drawn = NO_LIGHTS if rep.scene is None else rep.scene
         rows = views.comparison_table(vs, reward_config=v.session.reward_config)
         for r in rows:
             if not vs[r["setup"]].planner_names[1:]:
@@ -237,12 +265,12 @@ class ReplayPanel:
         series = views.comparison_series(vs)
         prepare = getattr(v.compare, "prepare", None)
         diag = prepare(vs, v.session.reward_config) if prepare is not None else None
-        titles = lay.titles([f"{n} (replay)" for n in vs])
+        titles = lay.titles([f"{n}{rep.title_suffix}" for n in vs])
         with v.lock:
             if v.replay is not rep:
                 return
             v.traces, v.views, v.offsets, v.box = {}, vs, lay.offsets, rep.box
-            v.drawn_scene, v.drawn_t = NO_LIGHTS, 0
+            v.drawn_scene, v.drawn_t = drawn, rep.t
             v.map_key = ("replay", id(rep))
             step = v.scene_panel.step_slider
             with v.client.atomic():
@@ -260,19 +288,23 @@ class ReplayPanel:
                 v.edit.hide_gizmo()
                 t1 = time.perf_counter()
                 job = Redraw(t_request=t0, t_computed=t1, rollout_ms=0.0,
-                             arrays_ms=1000 * (t1 - t0), scene=NO_LIGHTS, t=0, traces={},
+                             arrays_ms=1000 * (t1 - t0), scene=drawn, t=rep.t, traces={},
                              views=vs, offsets=lay.offsets, box=rep.box, map_key=v.map_key,
                              map_lines=lines, titles=titles, step=d, selected=v.selected,
                              frame=frame, rows=rows, series=series)
                 if diag is not None:
                     job.diagnostics = diag
                 v.compare.show(job)
-                v.compare.table_md.content = (
+                note = rep.table_note if rep.table_note is not None else (
                     f"**Replayed from `{rep.file}`** ({rep.label}): the recorded values; "
-                    "TTC clipped at 3 s as recorded.\n\n" + v.compare.table_md.content)
+                    "TTC clipped at 3 s as recorded.")
+                v.compare.table_md.content = note + "\n\n" + v.compare.table_md.content
                 self._show_time(rep, d)
+                if rep.on_frame is not None:
+                    rep.on_frame(d)
         v.client.flush()
-        v.fit_camera(rep.box, lay.offsets)
+        if fit:
+            v.fit_camera(rep.box, lay.offsets)
 
     def draw(self) -> None:
         """Draw the replay at the step slider's frame (the slider's callback while
@@ -290,6 +322,8 @@ class ReplayPanel:
                 if show_step is not None:
                     show_step(d)
                 self._show_time(rep, d)
+                if rep.on_frame is not None:
+                    rep.on_frame(d)
         v.client.flush()
 
 
