@@ -119,6 +119,27 @@ class EvalFolder:
         return "\n".join(lines)
 
 
+def find_eval_folders(roots: Any, limit: int = 50) -> list[Path]:
+    """The ``maple eval`` output folders (a folder holding ``results.json``) among ``roots``
+    and their direct subfolders (``out/eval`` holds one folder per run), newest first, at
+    most ``limit``; a root that does not exist or cannot be read is skipped."""
+    found: dict[Path, float] = {}
+    for root in roots:
+        root = Path(root)
+        try:
+            subs = [root, *sorted(p for p in root.iterdir() if p.is_dir())]
+        except OSError:
+            continue
+        for d in subs:
+            f = d / "results.json"
+            try:
+                if f.is_file():
+                    found[d.resolve()] = f.stat().st_mtime
+            except OSError:
+                continue
+    return sorted(found, key=lambda d: (-found[d], str(d)))[:limit]
+
+
 def _row(r: Any, k: int, path: Path) -> RouteRow:
     def bad(what: str) -> MapleInputError:
         return MapleInputError(f"per_route[{k}]: {what}", source=path, field="--eval")
@@ -210,5 +231,4 @@ def regression_scene(scene: Scene, folder: EvalFolder, row: RouteRow,
 
 
 __all__ = ["DriveUntil", "EvalFolder", "Infraction", "RouteRow", "closed_loop_scene",
-           "drive_until",
-           "regression_scene", "window_before"]
+           "drive_until", "find_eval_folders", "regression_scene", "window_before"]

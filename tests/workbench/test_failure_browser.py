@@ -143,3 +143,25 @@ def test_the_workbench_window_at_a_replan_replays_the_imagination(cv_run):
             np.testing.assert_allclose(v.positions[0, ok, b], im.states[ok, a, :2], atol=1e-4)
             compared += 1
     assert compared >= 3
+
+
+def test_eval_folders_are_found_newest_first(tmp_path):
+    import os
+
+    from workbench.failure_browser import find_eval_folders
+
+    root = tmp_path / "out" / "eval"
+    for k, name in enumerate(["old", "new", "mid"]):
+        (root / name).mkdir(parents=True)
+        f = root / name / "results.json"
+        f.write_text("{}")
+        os.utime(f, (1000 + k * 10 * (name != "mid") + 5 * (name == "mid"),) * 2)
+    (root / "empty").mkdir()  # no results.json: not a run
+    (root / "file.txt").write_text("x")
+    direct = tmp_path / "single"
+    direct.mkdir()
+    (direct / "results.json").write_text("{}")
+    os.utime(direct / "results.json", (2000, 2000))
+    got = find_eval_folders([root, direct, tmp_path / "missing"])
+    assert [p.name for p in got] == ["single", "new", "mid", "old"]
+    assert find_eval_folders([root], limit=2) == got[1:3]

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from maple.errors import MapleInputError
+from workbench.app.widgets import set_options
 from workbench.edits import safe_path, save_scene_json
 from workbench.failure_browser import (
     EvalFolder,
@@ -21,12 +22,14 @@ from workbench.failure_browser import (
     RouteRow,
     closed_loop_scene,
     drive_until,
+    find_eval_folders,
     regression_scene,
     window_before,
 )
 from workbench.tempfiles import write_error
 
 NONE = "(load an eval folder)"
+PICK = "(pick an eval run)"
 
 
 class FailuresPanel:
@@ -38,9 +41,18 @@ class FailuresPanel:
         q = view.queued
         self.folder: EvalFolder | None = None
         self.opened: tuple[RouteRow, Infraction] | None = None
+        self.runs = gui.add_dropdown(
+            "Eval run", self._runs(),
+            hint="The maple eval output folders found in out/eval (of the folder the "
+                 "workbench was started in) and beside --eval, newest first: picking one "
+                 "loads it.")
+        self.runs.on_update(q(self.run_picked, "eval"))
+        gui.add_button("Find eval runs", hint="Look for eval output folders again."
+                       ).on_click(view.guarded(self.find_runs))
         self.path = gui.add_text(
             "Eval folder", str(app.eval_dir or ""),
-            hint="A maple eval output folder (its results.json), e.g. out/eval/b2d-lite-maple.")
+            hint="A maple eval output folder (its results.json), e.g. out/eval/b2d-lite-maple; "
+                 "or pick one above.")
         gui.add_button("Load eval", hint="Read the folder's routes and infractions."
                        ).on_click(q(self.load, "eval"))
         self.table = gui.add_markdown("")
@@ -55,6 +67,24 @@ class FailuresPanel:
         gui.add_button("Save as regression scene", hint="Write the scene shown (with your "
                        "edits) to the scenes folder, noting the run, route and infraction."
                        ).on_click(q(self.save, "save-regression"))
+
+    def _runs(self) -> list[str]:
+        """The picker's options: :data:`PICK`, then the eval folders found
+        (:func:`~workbench.failure_browser.find_eval_folders`)."""
+        ev = self.v.app.eval_dir
+        roots = [Path("out/eval"), *([ev, ev.parent] if ev is not None else [])]
+        return [PICK, *(str(p) for p in find_eval_folders(roots))]
+
+    def run_picked(self) -> None:
+        """The picker's choice goes into the folder field and is loaded."""
+        if self.runs.value != PICK:
+            self.path.value = self.runs.value
+            self.load()
+
+    def find_runs(self) -> None:
+        runs = self._runs()
+        set_options(self.runs, runs)
+        self.v.info(f"found {len(runs) - 1} eval run(s)")
 
     def _choices(self) -> list[tuple[str, RouteRow, Infraction]]:
         out = []

@@ -33,8 +33,11 @@ def test_an_infraction_opens_where_it_happened_and_saves_as_a_regression(browser
     app = failures_app
     page, view = open_page(browser, app, 1)
     page.get_by_role("tab", name="Failures").click()
-    page.get_by_role("button", name="Load eval").click()
+    run = str((app.eval_dir).resolve())
+    assert run in view.failures.runs.options  # found beside --eval
+    pick(page, "Eval run", run)  # picking a run loads it
     page.get_by_text("worst first").first.wait_for(timeout=60_000)
+    assert str(view.failures.path.value) == run
     folder = view.failures.folder
     row = next(r for r in folder.rows if r.infractions)
     inf = row.infractions[0]
