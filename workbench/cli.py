@@ -162,7 +162,7 @@ def sweep(
     the critical value (the first variant where the ego collides or its TTC drops under
     --threshold)."""
     from maple.fileio import atomic_write_text
-    from workbench.sweep import SweepSpec, run_sweep
+    from workbench.sweep import SweepSpec, run_sweep, sweep_recording
 
     for path, suffix, flag in ((out, ".csv", "--out"), (rrd, ".rrd", "--rrd")):
         if path is not None and (path.suffix != suffix or path.is_dir()):
@@ -183,7 +183,7 @@ def sweep(
     result = run_sweep(model, data, sc, spec, t, threshold=threshold)
     text = result.csv_text()
     if rrd is not None:
-        _sweep_recording(result, sc, rrd)
+        sweep_recording(result, sc, rrd)
     atomic_write_text(out, text)
     for row in result.rows():
         typer.echo(f"{spec.param} = {row[spec.param]:>10}: collision "
@@ -213,19 +213,6 @@ def _model(checkpoint: Path | None, trust_config: bool):
 
     model, cfg = load_model(checkpoint, trust_config=trust_config)
     return model.eval(), cfg.sample
-
-
-def _sweep_recording(result, scene, path: Path) -> None:
-    """One trace per variant (``train_step`` = its index) in a Rerun recording at ``path``."""
-    from workbench.rerun.rollout_logger import recording_file
-
-    with recording_file(path, "--rrd") as log:
-        log.log_map(scene)
-        for k, v in enumerate(result.values):
-            label = "".join(c if c.isalnum() or c in "-." else "_"
-                            for c in result.spec.label(float(v)))
-            log.log_trace(result.trace, train_step=k, sample=k,
-                          prefix=f"{result.spec.param}_{label}")
 
 
 def _has_display() -> bool:

@@ -316,5 +316,20 @@ def run_sweep(model: Any, sample_config: Any, scene: Scene, spec: SweepSpec,
                        critical=crit, rollout_s=seconds, trace=trace, scenes=scenes)
 
 
+def sweep_recording(result: SweepResult, scene: Scene, path: Any, field: str = "--rrd") -> None:
+    """One trace per variant of ``result`` (``train_step`` = its index, the prefix
+    ``PARAM_VALUE``) and the map of ``scene`` in a Rerun recording at ``path`` (written through
+    a temporary file beside it; an ``OSError`` becomes the one-line error naming ``field``)."""
+    from workbench.rerun.rollout_logger import recording_file
+
+    with recording_file(path, field) as log:
+        log.log_map(scene)
+        for k, v in enumerate(result.values):
+            label = "".join(c if c.isalnum() or c in "-." else "_"
+                            for c in result.spec.label(float(v)))
+            log.log_trace(result.trace, train_step=k, sample=k,
+                          prefix=f"{result.spec.param}_{label}")
+
+
 __all__ = ["CATEGORICAL", "MAX_VARIANTS", "SWEEP_PARAMS", "SweepResult", "SweepSpec",
-           "TTC_THRESHOLD_S", "run_sweep", "variant_scene", "window_start"]
+           "TTC_THRESHOLD_S", "run_sweep", "sweep_recording", "variant_scene", "window_start"]

@@ -137,3 +137,48 @@ def test_the_sweep_command_writes_csv_and_a_recording(tmp_path):
                          timeout=300)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and "ghost" in bad.stderr
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_chart_data_sorts_bridges_and_marks_two_variants():
+    from workbench.app.sweep_panel import chart_data
+
+    x, y, crit, var = chart_data([3.0, 1.0, 2.0], [[30.0, np.nan, 20.0]], 0, 1)
+    # sorted by value, the NaN bridged (held from its finite neighbour), value 3 (variant 0,
+    # critical) and value 1 (variant 1, shown) each tripled with a vertical line in the middle
+    np.testing.assert_array_equal(x, [1, 1, 1, 2, 3, 3, 3])
+    np.testing.assert_array_equal(y, [20, 20, 20, 20, 30, 30, 30])
+    np.testing.assert_array_equal(crit, [-1, -1, -1, -1, -1, 2, -1])
+    np.testing.assert_array_equal(var, [-1, 2, -1, -1, -1, -1, -1])
+    x, y, crit, var = chart_data([0.0, 1.0], [[5.0, 6.0]], None, 0)  # no critical value
+    assert len(x) == len(y) == len(crit) == len(var) == 6
+    assert (crit == -1).all() and (var == 2).sum() == 1
+
+
+def test_sweep_charts_plot_the_result_and_the_recording_reads_back(scene, model, tmp_path):
+    from workbench.app.sweep_panel import CHARTS, critical_text, sweep_charts, y_range
+    from workbench.recordings import read_recording
+    from workbench.sweep import sweep_recording
+
+    r = run_sweep(model, TINY_DATA, scene, SweepSpec.make(AGENT, "speed", 14, 2, 4),
+                  threshold=10.0)  # every TTC counts: variant 0 is critical
+    charts = sweep_charts(r, 2)
+    assert tuple(charts) == CHARTS
+    order = np.argsort(r.values)
+    want = {"collision": r.ego_collision.astype(float), "ttc": r.min_ttc,
+            "progress": r.progress, "reward": r.total_reward}
+    for name, (title, data, (lo, hi)) in charts.items():
+        assert "vs speed (m/s)" in title and lo < want[name].min() <= want[name].max() < hi
+        x, y = data[0], data[1]
+        _, first = np.unique(x, return_index=True)
+        np.testing.assert_allclose(x[first], r.values[order])
+        np.testing.assert_allclose(y[first], want[name][order])
+        crit, var = data[-2], data[-1]
+        assert x[crit == 2].tolist() == [14.0] and x[var == 2].tolist() == [r.values[2]]
+    assert (charts["ttc"][1][2] == 10.0).all()  # the threshold line
+    assert critical_text(r) == "speed = 14 m/s (variant 0)"
+    assert y_range([[42.0, 42.0 + 1e-5]]) == pytest.approx((39.9, 44.1), abs=1e-3)  # flat
+    assert y_range([[0.0, 10.0]]) == pytest.approx((-1.0, 11.0))
+    path = tmp_path / "sweep.rrd"
+    sweep_recording(r, scene, path)
+    rec = read_recording(path)
+    assert len(rec.traces) == 4 and sorted(tr.train_step for tr in rec.traces) == [0, 1, 2, 3]

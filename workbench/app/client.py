@@ -34,6 +34,7 @@ from maple.errors import MapleError
 from maple.scene.types import Scene
 from workbench import layout, views
 from workbench.action_queue import ActionQueue
+from workbench.app.closed_loop_panel import ClosedLoopPanel
 from workbench.app.compare_panel import ComparePanel
 from workbench.app.drawing import MAP_COLORS, SceneDrawer
 from workbench.app.edit_panel import EditPanel
@@ -41,6 +42,7 @@ from workbench.app.failures_panel import FailuresPanel
 from workbench.app.pipeline import Redraw, RerunPipeline
 from workbench.app.replay_panel import ReplayPanel
 from workbench.app.scene_panel import ScenePanel
+from workbench.app.sweep_panel import SweepPanel
 from workbench.rerun.schema import BOX_HEIGHT
 from workbench.sample_view import SampleView, sample_view
 from workbench.session import Session
@@ -116,6 +118,8 @@ class ClientView:
             self.scene_panel = ScenePanel(self)
         with tabs.add_tab("Edit"):
             self.edit = EditPanel(self)
+            with gui.add_folder("Sweep", expand_by_default=False):
+                self.sweep = SweepPanel(self)
         compare_tab = tabs.add_tab("Compare")
         with compare_tab:
             self.compare = ComparePanel(self, compare_tab)
@@ -123,6 +127,8 @@ class ClientView:
             self.replay_panel = ReplayPanel(self)
         with tabs.add_tab("Failures"):
             self.failures = FailuresPanel(self)
+        with tabs.add_tab("Closed loop"):
+            self.closed_loop = ClosedLoopPanel(self)
 
     def _model_note(self) -> str:
         app = self.app
@@ -238,7 +244,7 @@ class ClientView:
                    offsets: np.ndarray | None = None) -> None:
         """Point the camera straight down at ``box`` (world ``(x0, y0, x1, y1)``; None: the
         live view's :meth:`focus`) repeated at ``offsets`` ((n, 2) copy translations; None:
-        the current setups' :func:`~workbench.layout.copy_layout`, with the titles), as
+        the current setups' :func:`~workbench.layout.copy_layout`; both with the titles), as
         large as the canvas beside the docked panel allows (its fov and aspect)."""
         box = self.focus() if box is None else box
         fov, aspect, height_px = self._fov_aspect()
@@ -246,8 +252,9 @@ class ClientView:
             region = layout.copy_layout(box, len(self.session.setups), aspect).region
         else:
             off = np.asarray(offsets, np.float64).reshape(-1, 2)
+            band = layout.TITLE_FRACTION * max(box[2] - box[0], box[3] - box[1])
             region = (box[0] + off[:, 0].min(), box[1] + off[:, 1].min(),
-                      box[2] + off[:, 0].max(), box[3] + off[:, 1].max())
+                      box[2] + off[:, 0].max(), box[3] + off[:, 1].max() + band)
         position, look_at = layout.fit_view(region, fov, aspect)
         if height_px:
             self._fit_aspect = aspect

@@ -61,6 +61,10 @@ class FailuresPanel:
         gui.add_button("Open infraction", hint="Load its route's scene as driven in closed loop "
                        "up to it, the window at the last replan before it."
                        ).on_click(q(self.open, "open-failure"))
+        gui.add_button("Play closed loop", hint="Play the opened infraction's route in closed "
+                       "loop with the run's policy, the time slider at the infraction (the "
+                       "trace up to it, the imagination of the replan before it)."
+                       ).on_click(q(lambda: view.closed_loop.play_failure(self), "play-failure"))
         self.note = gui.add_markdown("")
         self.save_name = gui.add_text("Regression name", "regression.json",
                                       hint="File name in the scenes folder.")
