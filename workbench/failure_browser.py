@@ -140,6 +140,19 @@ def find_eval_folders(roots: Any, limit: int = 50) -> list[Path]:
     return sorted(found, key=lambda d: (-found[d], str(d)))[:limit]
 
 
+def same_checkpoint(a: str | Path, b: str | Path) -> bool:
+    """Whether two checkpoint paths name the same file (a run folder stands for its
+    ``model.json``; relative paths from the current folder)."""
+    def resolve(p: str | Path) -> Path:
+        p = Path(p).expanduser()
+        return (p / "model.json" if p.is_dir() else p).resolve()
+
+    try:
+        return resolve(a) == resolve(b)
+    except (OSError, RuntimeError):
+        return False
+
+
 def _row(r: Any, k: int, path: Path) -> RouteRow:
     def bad(what: str) -> MapleInputError:
         return MapleInputError(f"per_route[{k}]: {what}", source=path, field="--eval")
@@ -231,4 +244,5 @@ def regression_scene(scene: Scene, folder: EvalFolder, row: RouteRow,
 
 
 __all__ = ["DriveUntil", "EvalFolder", "Infraction", "RouteRow", "closed_loop_scene",
-           "drive_until", "find_eval_folders", "regression_scene", "window_before"]
+           "drive_until", "find_eval_folders", "regression_scene", "same_checkpoint",
+           "window_before"]

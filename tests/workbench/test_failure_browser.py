@@ -165,3 +165,15 @@ def test_eval_folders_are_found_newest_first(tmp_path):
     got = find_eval_folders([root, direct, tmp_path / "missing"])
     assert [p.name for p in got] == ["single", "new", "mid", "old"]
     assert find_eval_folders([root], limit=2) == got[1:3]
+
+
+def test_a_run_folder_and_its_model_json_are_the_same_checkpoint(tmp_path, monkeypatch):
+    from workbench.failure_browser import same_checkpoint
+
+    run = tmp_path / "runs" / "a"
+    run.mkdir(parents=True)
+    (run / "model.json").write_text("{}")
+    monkeypatch.chdir(tmp_path)  # relative paths are from the current folder
+    assert same_checkpoint(run, "runs/a/model.json")
+    assert same_checkpoint("runs/a", run / "model.json")
+    assert not same_checkpoint(run, tmp_path / "runs" / "b" / "model.json")

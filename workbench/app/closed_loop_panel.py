@@ -108,7 +108,7 @@ class ClosedLoopPanel:
         scene = fp.folder.scene(row.route_id)
         pol = fp.folder.policy
         kind = str(pol.get("kind", "maple"))
-        policy = fp._policy()
+        policy, label = fp._policy()
         steps = min(inf.step + int(round(FAILURE_AFTER_S / DT)), scene.num_steps - 1)
         self.v.info(f"Driving {row.route_id} in closed loop up to {inf.label()} ...")
         lock = contextlib.nullcontext()
@@ -116,8 +116,6 @@ class ClosedLoopPanel:
             from workbench.session import MODEL_COMPUTE
 
             lock = MODEL_COMPUTE
-        label = (f"MAPLE `{next(iter(self.v.app.models))}` (the workbench's first model)"
-                 if kind == "maple" else f"`{kind}` (imagines nothing)")
         with torch.inference_mode(), lock:
             d = drive(scene, policy, f"{kind} (eval run)", steps=steps,
                       agents=str(pol.get("agents", "reactive")),

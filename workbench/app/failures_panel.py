@@ -13,6 +13,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from maple.errors import MapleInputError
 from workbench.app.widgets import set_options
 from workbench.edits import safe_path, save_scene_json
@@ -24,8 +26,10 @@ from workbench.failure_browser import (
     drive_until,
     find_eval_folders,
     regression_scene,
+    same_checkpoint,
     window_before,
 )
+from workbench.session import MODEL_COMPUTE
 from workbench.tempfiles import write_error
 
 NONE = "(load an eval folder)"
@@ -112,19 +116,32 @@ class FailuresPanel:
                               + self.folder.table_markdown(limit=15))
         self.v.info(f"read {len(self.folder.rows)} routes, {len(choices)} infractions")
 
-    def _policy(self) -> Any:
-        """The run's policy: MAPLE on the workbench's first model (it imagines), else the
-        rule-based policy the run used."""
+    def run_model(self) -> tuple[Any, str]:
+        """The workbench model a MAPLE run is replayed with and what it is: the one loaded
+        from the run's checkpoint, else the first model (said: the replay then is not the
+        run's drive)."""
+        models = list(self.v.app.models.values())
+        ck = str(self.folder.policy.get("checkpoint") or "")
+        for lm in models:
+            if lm.trained and ck and same_checkpoint(lm.source, ck):
+                return lm, f"MAPLE `{lm.name}` (the run's checkpoint)"
+        lm = models[0]
+        return lm, (f"MAPLE `{lm.name}` (the workbench's first model; the run used "
+                    f"`{ck or '?'}`: serve it with --checkpoint to replay the run exactly)")
+
+    def _policy(self) -> tuple[Any, str]:
+        """The run's policy and its description: MAPLE on :meth:`run_model` (it imagines),
+        else the rule-based policy the run used."""
         kind = self.folder.policy.get("kind", "maple")
         if kind == "maple":
             from maple.eval.policies import MaplePolicy
 
-            lm = next(iter(self.v.app.models.values()))
+            lm, label = self.run_model()
             return MaplePolicy(lm.model, lm.sample,
-                               ego_mode=self.folder.policy.get("ego_mode", "command"))
+                               ego_mode=self.folder.policy.get("ego_mode", "command")), label
         from maple.eval.runner import PolicySpec
 
-        return PolicySpec(kind).check().build()
+        return PolicySpec(kind).check().build(), f"`{kind}` (imagines nothing)"
 
     def open(self) -> None:
         pick = {c[0]: c for c in self._choices()}.get(self.pick.value)
@@ -134,9 +151,10 @@ class FailuresPanel:
         _, row, inf = pick
         scene = self.folder.scene(row.route_id)
         pol = self.folder.policy
-        drive = drive_until(scene, self._policy(), inf.step,
-                            agents=pol.get("agents", "reactive"),
-                            replan_hz=float(pol.get("replan_hz", 2.0)))
+        policy, label = self._policy()
+        with torch.inference_mode(), MODEL_COMPUTE:
+            drive = drive_until(scene, policy, inf.step, agents=pol.get("agents", "reactive"),
+                                replan_hz=float(pol.get("replan_hz", 2.0)))
         opened = closed_loop_scene(scene, drive)
         ses = self.v.session
         ses.load(opened)
@@ -150,7 +168,7 @@ class FailuresPanel:
         dt = float(opened.meta.dt)
         self.note.content = (
             f"Opened **{row.route_id}** at window t = {t} ({t * dt:.1f} s): the closed loop as "
-            f"driven up to the infraction ({inf.label()}); "
+            f"driven up to the infraction ({inf.label()}) by {label}; "
             + ("the rollout shown is the model's imagination at its replan there."
                if im is not None and t == im.step else
                f"`{pol.get('kind')}` imagines nothing: the rollout shown is the workbench "
