@@ -20,6 +20,16 @@ def models():
     return {"tiny": LoadedModel("tiny", tiny_model().eval(), TINY_DATA, False, "test")}
 
 
+def eval_app(tmp_path, models, scene, eval_dir) -> WorkbenchApp:
+    """A workbench served with one scene file (``scene``) and ``eval_dir`` for the Failures
+    tab (the caller stops it)."""
+    scenes = tmp_path / "scenes"
+    scenes.mkdir()
+    save_scene(scene, scenes / "first.json")
+    return WorkbenchApp(models, scenes_dir=scenes, recordings_dir=tmp_path / "recs", port=0,
+                        eval_dir=eval_dir)
+
+
 @pytest.fixture()
 def app(tmp_path, models, wb_scenes):
     scenes = tmp_path / "scenes"

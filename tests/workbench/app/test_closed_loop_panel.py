@@ -11,7 +11,6 @@ from maple.eval.policies import MaplePolicy
 from maple.eval.runner import PolicySpec, RouteOutcome, route_scores, to_record, write_report
 from maple.eval.sim import run_route
 from maple.eval.suites import get_suite
-from maple.scene.io import save_scene
 from tests.workbench.app.browser import (
     ARTIFACTS,
     dismiss_notices,
@@ -20,7 +19,7 @@ from tests.workbench.app.browser import (
     set_number,
     wait_until,
 )
-from workbench.app import WorkbenchApp
+from tests.workbench.app.conftest import eval_app
 from workbench.closed_loop_view import overlay, time_label
 
 SECONDS = 3.0
@@ -130,11 +129,7 @@ def maple_eval_app(tmp_path, models, wb_scenes):
         outs.append(RouteOutcome(record, route_scores(record), float("nan"), 1.0))
     out = tmp_path / "eval" / "smoke-maple"
     write_report(out, "maple", PolicySpec("maple", checkpoint="tiny"), "smoke", outs, 1.0)
-    scenes = tmp_path / "scenes"
-    scenes.mkdir()
-    save_scene(wb_scenes[0], scenes / "first.json")
-    wb = WorkbenchApp(models, scenes_dir=scenes, recordings_dir=tmp_path / "recs", port=0,
-                      eval_dir=out)
+    wb = eval_app(tmp_path, models, wb_scenes[0], out)
     yield wb
     wb.stop()
 

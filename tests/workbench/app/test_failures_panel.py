@@ -7,9 +7,9 @@ import pytest
 
 from maple.eval.runner import PolicySpec, evaluate, write_report
 from maple.eval.suites import get_suite
-from maple.scene.io import load_scene, save_scene
+from maple.scene.io import load_scene
 from tests.workbench.app.browser import ARTIFACTS, dismiss_notices, open_page, pick, wait_until
-from workbench.app import WorkbenchApp
+from tests.workbench.app.conftest import eval_app
 
 
 @pytest.fixture()
@@ -17,11 +17,7 @@ def failures_app(tmp_path, models, wb_scenes):
     out = tmp_path / "eval" / "smoke-cv"
     spec = PolicySpec("cv")
     write_report(out, "cv", spec, "smoke", evaluate(get_suite("smoke"), spec), 1.0)
-    scenes = tmp_path / "scenes"
-    scenes.mkdir()
-    save_scene(wb_scenes[0], scenes / "first.json")
-    wb = WorkbenchApp(models, scenes_dir=scenes, recordings_dir=tmp_path / "recs", port=0,
-                      eval_dir=out)
+    wb = eval_app(tmp_path, models, wb_scenes[0], out)
     yield wb
     wb.stop()
 
