@@ -56,6 +56,17 @@ TICK_M = 1.6
 apart with the default config): the imagination's timing against the simulated line's."""
 
 
+def imagined_rgb(role: int) -> np.ndarray:
+    """An imagined path's colour: the role colour :data:`IMAGINED_FADE` towards white."""
+    rgb = ROLE_COLORS[role].astype(np.float64)
+    return (rgb + IMAGINED_FADE * (255 - rgb)).astype(np.uint8)
+
+
+def simulated_rgb(role: int) -> np.ndarray:
+    """A simulated path's colour: the role colour times :data:`SIMULATED_SHADE`."""
+    return (ROLE_COLORS[role].astype(np.float64) * SIMULATED_SHADE).astype(np.uint8)
+
+
 @dataclass(frozen=True)
 class ReplanNumbers:
     """One replan's imagination vs reality (frames 1..T of its rollout): ``step`` / ``time``
@@ -311,14 +322,13 @@ def overlay(d: ClosedLoopDrive, step: int) -> dict[str, tuple[np.ndarray, np.nda
             role = int(im.roles[a])
             if not aid or role > 1:
                 continue
-            rgb = ROLE_COLORS[role].astype(np.float64)
             imag[0].append(im.states[im.valid[:, a], a, :2])
-            imag[1].append((rgb + IMAGINED_FADE * (255 - rgb)).astype(np.uint8))
+            imag[1].append(imagined_rgb(role))
             j = index.get(aid)
             if j is not None:
                 ok = r.agent_valid[j, im.step:end]
                 sim[0].append(r.agent_states[j, im.step:end][ok, :2])
-                sim[1].append((rgb * SIMULATED_SHADE).astype(np.uint8))
+                sim[1].append(simulated_rgb(role))
     z = OVERLAY_Z["imagined"]
     paths, ticks = _strips(*imag, z), _ticks(*imag, z)
     return {"imagined": (np.concatenate([paths[0], ticks[0]]),
@@ -375,5 +385,5 @@ def table_markdown(drives: Mapping[str, ClosedLoopDrive], step: int) -> str:
 
 
 __all__ = ["ClosedLoopDrive", "MAX_SLOTS", "ReplanNumbers", "drive", "drive_setups",
-           "drive_slots", "drive_view", "overlay", "setup_policy", "table_markdown",
-           "time_label"]
+           "drive_slots", "drive_view", "imagined_rgb", "overlay", "setup_policy",
+           "simulated_rgb", "table_markdown", "time_label"]

@@ -19,6 +19,7 @@ from maple.scene.types import LightState
 from workbench import views
 from workbench.app.drawing import LINE_THICKNESS, MAP_STYLE
 from workbench.app.widgets import css
+from workbench.closed_loop_view import imagined_rgb, simulated_rgb
 from workbench.layout import SETUP_COLORS
 from workbench.rerun.schema import ROLE_COLORS, ROLES
 
@@ -58,8 +59,9 @@ def _row(title: str, items: Sequence[str]) -> str:
 def legend_html(planner_names: Sequence[str], setup_names: Sequence[str] = ()) -> str:
     """The legend as one HTML fragment: agents (roles, selected, collision), plans by planner
     (``planner_names``: pool id p -> name, p = 0 the ego planner), the lines (plan, driven
-    path, background motion), the map's line kinds, traffic lights and the setups' frames
-    (``setup_names``, in setup order; none: the colours alone)."""
+    path, background motion, the Closed loop tab's imagined and simulated paths), the map's
+    line kinds, traffic lights and the setups' frames (``setup_names``, in setup order; none:
+    the colours alone)."""
     role_names = {"ego": "ego", "reactive": "reactive (controlled)",
                   "background": "background (logged / motion)"}
     agents = [box_swatch(ROLE_COLORS[i], role_names.get(r, r)) for i, r in enumerate(ROLES)]
@@ -71,7 +73,11 @@ def legend_html(planner_names: Sequence[str], setup_names: Sequence[str] = ()) -
     planners.append(line_swatch(views.LOG_COLOR, LINE_THICKNESS["plans"], "logged (expert)"))
     lines = [line_swatch(pal[0], LINE_THICKNESS["plans"], "plan (planner colour)"),
              line_swatch(ROLE_COLORS[0], LINE_THICKNESS["driven"], "driven path (role colour)"),
-             line_swatch(MOTION_RGB, LINE_THICKNESS["motion"], "background motion")]
+             line_swatch(MOTION_RGB, LINE_THICKNESS["motion"], "background motion"),
+             line_swatch(imagined_rgb(0), LINE_THICKNESS["imagined"],
+                         "imagined at the latest replan (Closed loop)"),
+             line_swatch(simulated_rgb(0), LINE_THICKNESS["simulated"],
+                         "simulated over the same seconds")]
     kinds = {"centerlines": "lane centre", "boundaries": "lane boundary",
              "road_edges": "road edge", "crosswalks": "crosswalk", "stop_lines": "stop line"}
     road = [line_swatch(rgb, w, kinds.get(k, k)) for k, (rgb, w) in MAP_STYLE.items()]

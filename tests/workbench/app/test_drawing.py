@@ -165,6 +165,11 @@ def test_the_legend_is_built_from_the_drawing_constants():
             *layout.SETUP_COLORS[:2]]
     for rgb in want:
         assert css(tuple(int(v) for v in rgb)) in text, rgb
-    for name in [*names, "1: default", "2: selector", "lane centre", "background motion"]:
+    from workbench.closed_loop_view import imagined_rgb, simulated_rgb
+
+    for rgb in (imagined_rgb(0), simulated_rgb(0)):
+        assert css(tuple(int(v) for v in rgb)) in text, rgb
+    for name in [*names, "1: default", "2: selector", "lane centre", "background motion",
+                 "imagined at the latest replan", "simulated over the same seconds"]:
         assert name in text, name
-    assert set(LINE_THICKNESS) == {"plans", "motion", "driven"}
+    assert set(LINE_THICKNESS) == {"plans", "motion", "driven", "imagined", "simulated"}

@@ -128,7 +128,8 @@ def test_replay_equals_live(browser, app):
     assert page.get_by_role("button", name="Apply edits").is_disabled()
     x0, y0, x1, y1 = rep.box
     cx = (x0 + x1 + off[:, 0].min() + off[:, 0].max()) / 2
-    cy = (y0 + y1 + off[:, 1].min() + off[:, 1].max()) / 2
+    band = layout.TITLE_FRACTION * max(x1 - x0, y1 - y0)  # the titles above the frames
+    cy = (y0 + y1 + off[:, 1].min() + off[:, 1].max() + band) / 2
     wait_until(lambda: np.allclose(np.asarray(view.client.camera.look_at)[:2], (cx, cy),
                                    atol=1.0), what="the camera on the replay")
     page.get_by_role("tab", name="Compare").click()
