@@ -144,6 +144,32 @@ class ClosedLoopDrive:
 # driving
 
 
+class LockedPolicy:
+    """``policy`` with each ``reset`` / ``plan`` call under ``lock`` in inference mode (the
+    workbench's model lock is then held for one replan at a time, not a whole drive, so the
+    other tabs' reruns interleave); its other attributes (``imagine``, ``imagined``, ...)
+    are the policy's, read and set."""
+
+    def __init__(self, policy: Any, lock: Any):
+        object.__setattr__(self, "policy", policy)
+        object.__setattr__(self, "lock", lock)
+
+    def reset(self, scene: Scene) -> None:
+        with self.lock, torch.inference_mode():
+            self.policy.reset(scene)
+
+    def plan(self, obs: Any) -> np.ndarray:
+        with self.lock, torch.inference_mode():
+            return self.policy.plan(obs)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.policy, name)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        setattr(self.policy, name, value)  # e.g. ``imagine = True`` reaches the policy
+
+
+
 def setup_policy(setup: Any, models: Mapping[str, Any]) -> tuple[Any, str]:
     """The policy a session setup drives with in closed loop (module docstring) and its
     description: MAPLE on the setup's model and ego mode, imagining; the runner's expert for
@@ -181,8 +207,8 @@ def drive_setups(scene: Scene, setups: Sequence[Any], models: Mapping[str, Any],
                  steps: int | None = None, agents: str = "reactive", replan_hz: float = 2.0,
                  reward_config: RewardConfig | None = None) -> dict[str, ClosedLoopDrive]:
     """Setup name -> its :class:`ClosedLoopDrive`; setups that drive the same (same model
-    and ego mode, or both the expert) share one drive. Model drives run under
-    :data:`workbench.session.MODEL_COMPUTE`."""
+    and ego mode, or both the expert) share one drive. A model's replans run under
+    :data:`workbench.session.MODEL_COMPUTE` (:class:`LockedPolicy`)."""
     from workbench.session import MODEL_COMPUTE
 
     done: dict[tuple, ClosedLoopDrive] = {}
@@ -191,15 +217,10 @@ def drive_setups(scene: Scene, setups: Sequence[Any], models: Mapping[str, Any],
         key = ("expert",) if s.source == "expert" else ("model", s.model, s.ego)
         if key not in done:
             policy, label = setup_policy(s, models)
-            if s.source == "expert":
-                done[key] = drive(scene, policy, s.name, steps=steps, agents=agents,
-                                  replan_hz=replan_hz, label=label,
-                                  reward_config=reward_config)
-            else:
-                with torch.inference_mode(), MODEL_COMPUTE:
-                    done[key] = drive(scene, policy, s.name, steps=steps, agents=agents,
-                                      replan_hz=replan_hz, label=label,
-                                      reward_config=reward_config)
+            if s.source != "expert":
+                policy = LockedPolicy(policy, MODEL_COMPUTE)
+            done[key] = drive(scene, policy, s.name, steps=steps, agents=agents,
+                              replan_hz=replan_hz, label=label, reward_config=reward_config)
         d = done[key]
         out[s.name] = d if d.name == s.name else ClosedLoopDrive(
             s.name, d.scene, d.result, d.imagined, d.scores, d.policy, d.reward_config,
@@ -384,6 +405,6 @@ def table_markdown(drives: Mapping[str, ClosedLoopDrive], step: int) -> str:
     return "\n".join(out)
 
 
-__all__ = ["ClosedLoopDrive", "MAX_SLOTS", "ReplanNumbers", "drive", "drive_setups",
+__all__ = ["ClosedLoopDrive", "LockedPolicy", "MAX_SLOTS", "ReplanNumbers", "drive", "drive_setups",
            "drive_slots", "drive_view", "imagined_rgb", "overlay", "setup_policy",
            "simulated_rgb", "table_markdown", "time_label"]

@@ -14,18 +14,16 @@ docstring); the drives are shown through :class:`~workbench.app.replay_panel.Rep
 
 from __future__ import annotations
 
-import contextlib
 import math
 from collections.abc import Mapping
 from typing import Any
-
-import torch
 
 from maple.errors import MapleInputError
 from maple.scene.types import DT, Scene
 from workbench.app.replay_panel import Replay
 from workbench.closed_loop_view import (
     ClosedLoopDrive,
+    LockedPolicy,
     drive,
     drive_setups,
     drive_view,
@@ -98,36 +96,46 @@ class ClosedLoopPanel:
                   "change the closed loop: setups of one model and ego mode drive alike.")
 
     def play_failure(self, fp: Any) -> None:
-        """The Failures tab's opened infraction (``fp`` its panel): its route from the start
-        with the run's policy and settings to :data:`FAILURE_AFTER_S` past it, the slider at
-        the infraction's step."""
+        """The Failures tab's opened infraction (``fp`` its panel): :meth:`play_route` to
+        :data:`FAILURE_AFTER_S` past it, the slider at its step."""
         if fp.folder is None or fp.opened is None:
             raise MapleInputError("open an infraction first (Open infraction)",
                                   field="infraction")
-        row, inf = fp.opened
+        self.play_route(fp, *fp.opened)
+
+    def play_route(self, fp: Any, row: Any, inf: Any = None) -> None:
+        """Route ``row`` of the Failures tab's eval run (``fp`` its panel) from its start
+        with the run's policy and settings (a MAPLE policy imagining, its replans under the
+        model lock): to :data:`FAILURE_AFTER_S` past infraction ``inf`` with the slider at
+        it, or (None) the whole route as the run drove it with the slider at its first
+        infraction (at 0 without one)."""
         scene = fp.folder.scene(row.route_id)
         pol = fp.folder.policy
         kind = str(pol.get("kind", "maple"))
         policy, label = fp._policy()
-        steps = min(inf.step + int(round(FAILURE_AFTER_S / DT)), scene.num_steps - 1)
-        self.v.info(f"Driving {row.route_id} in closed loop up to {inf.label()} ...")
-        lock = contextlib.nullcontext()
         if hasattr(policy, "imagine"):
             from workbench.session import MODEL_COMPUTE
 
-            lock = MODEL_COMPUTE
-        with torch.inference_mode(), lock:
-            d = drive(scene, policy, f"{kind} (eval run)", steps=steps,
-                      agents=str(pol.get("agents", "reactive")),
-                      replan_hz=float(pol.get("replan_hz", 2.0)), label=label,
-                      reward_config=self.v.session.reward_config)
-        at = min(inf.step, d.steps)
+            policy = LockedPolicy(policy, MODEL_COMPUTE)
+        steps = (None if inf is None else
+                 min(inf.step + int(round(FAILURE_AFTER_S / DT)), scene.num_steps - 1))
+        what = row.route_id + (f" ({inf.label()})" if inf is not None else "")
+        self.v.info(f"Driving {what} in closed loop ...")
+        d = drive(scene, policy, f"{kind} (eval run)", steps=steps,
+                  agents=str(pol.get("agents", "reactive")),
+                  replan_hz=float(pol.get("replan_hz", 2.0)), label=label,
+                  reward_config=self.v.session.reward_config)
+        first = inf if inf is not None else (row.infractions[0] if row.infractions else None)
+        at = min(first.step, d.steps) if first is not None else 0
         im = d.latest(at)
-        self.play({d.name: d}, scene, at, f"{row.route_id} ({inf.label()})",
+        where = (f"the slider is at {'the' if inf is not None else 'its first'} infraction "
+                 f"({first.label()}, step {first.step})" if first is not None else
+                 "no infraction in the run")
+        self.play({d.name: d}, scene, at, what,
                   f"Closed loop of **{row.route_id}** with the run's policy ({label}) to "
-                  f"{d.steps * DT:.1f} s; the slider is at the infraction ({inf.label()}, "
-                  f"step {inf.step})" + (f", the imagination drawn is the replan at "
-                                         f"{im.time:.1f} s." if im is not None else "."))
+                  f"{d.steps * DT:.1f} s (the run: DS {row.driving_score:.0f}); {where}"
+                  + (f", the imagination drawn is the replan at {im.time:.1f} s."
+                     if im is not None and first is not None else "."))
 
     # -- what it shows ---------------------------------------------------------------------
 

@@ -13,10 +13,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import torch
-
 from maple.errors import MapleInputError
 from workbench.app.widgets import set_options
+from workbench.closed_loop_view import LockedPolicy
 from workbench.edits import safe_path, save_scene_json
 from workbench.failure_browser import (
     EvalFolder,
@@ -60,6 +59,13 @@ class FailuresPanel:
         gui.add_button("Load eval", hint="Read the folder's routes and infractions."
                        ).on_click(q(self.load, "eval"))
         self.table = gui.add_markdown("")
+        self.route = gui.add_dropdown(
+            "Route", [NONE], hint="A route of the run (worst driving score first), to play "
+            "in the Closed loop tab.")
+        gui.add_button("Play route in closed loop", hint="Drive the picked route from its "
+                       "start with the run's policy, as the run did, and play it in the "
+                       "Closed loop tab (the slider at its first infraction)."
+                       ).on_click(q(self.play_route, "closed-loop"))
         self.pick = gui.add_dropdown(
             "Infraction", [NONE], hint="An infraction of a route (worst driving score first).")
         gui.add_button("Open infraction", hint="Load its route's scene as driven in closed loop "
@@ -110,6 +116,7 @@ class FailuresPanel:
         self.folder = EvalFolder.read(Path(text).expanduser())
         choices = self._choices()
         self.pick.options = [c[0] for c in choices] or ["(no infraction in this run)"]
+        self.route.options = [self._route_label(r) for r in self.folder.rows] or [NONE]
         self.table.content = (f"**{self.folder.path}** (suite `{self.folder.suite}`, policy "
                               f"`{self.folder.policy.get('kind', '?')}`): "
                               f"{len(self.folder.rows)} routes, worst first\n\n"
@@ -128,6 +135,19 @@ class FailuresPanel:
         lm = models[0]
         return lm, (f"MAPLE `{lm.name}` (the workbench's first model; the run used "
                     f"`{ck or '?'}`: serve it with --checkpoint to replay the run exactly)")
+
+    @staticmethod
+    def _route_label(r: RouteRow) -> str:
+        n = len(r.infractions)
+        return f"{r.route_id} (DS {r.driving_score:.0f}, {n} infraction{'s' * (n != 1)})"
+
+    def play_route(self) -> None:
+        """The picked route in the Closed loop tab (whole, as the run drove it)."""
+        rows = {self._route_label(r): r for r in self.folder.rows} if self.folder else {}
+        row = rows.get(self.route.value)
+        if row is None:
+            raise MapleInputError("load an eval folder and pick a route first", field="route")
+        self.v.closed_loop.play_route(self, row)
 
     def _policy(self) -> tuple[Any, str]:
         """The run's policy and its description: MAPLE on :meth:`run_model` (it imagines),
@@ -152,9 +172,9 @@ class FailuresPanel:
         scene = self.folder.scene(row.route_id)
         pol = self.folder.policy
         policy, label = self._policy()
-        with torch.inference_mode(), MODEL_COMPUTE:
-            drive = drive_until(scene, policy, inf.step, agents=pol.get("agents", "reactive"),
-                                replan_hz=float(pol.get("replan_hz", 2.0)))
+        drive = drive_until(scene, LockedPolicy(policy, MODEL_COMPUTE), inf.step,
+                            agents=pol.get("agents", "reactive"),
+                            replan_hz=float(pol.get("replan_hz", 2.0)))
         opened = closed_loop_scene(scene, drive)
         ses = self.v.session
         ses.load(opened)

@@ -167,3 +167,21 @@ def test_an_infraction_plays_its_closed_loop_up_to_it(browser, maple_eval_app):
     if inf.detail in dr.scene.agents.ids:
         assert view.selected == inf.detail  # the other party stays highlighted
     _shot(page, "closed-loop-failure.png")
+
+    # any route of the run plays whole, as the run drove it, the slider at its first infraction
+    page.get_by_role("button", name="Back to live scene").first.click()
+    wait_until(lambda: view.replay is None, what="back to live")
+    page.get_by_role("tab", name="Failures").click()
+    other = next(r for r in folder.rows if r.route_id != row.route_id)
+    label = next(o for o in view.failures.route.options if o.startswith(other.route_id))
+    pick(page, "Route", label)
+    wait_until(lambda: view.failures.route.value == label, what="the route picked")
+    page.get_by_role("button", name="Play route in closed loop").click()
+    wait_until(lambda: _playing(view) and other.route_id in view.replay.label, timeout=180,
+               what="the route's closed loop")
+    (dr,) = view.closed_loop.drives.values()
+    assert dr.result.termination == other.termination  # driven to where the run ended
+    assert dr.driving_score == pytest.approx(other.driving_score, abs=1e-6)
+    first = other.infractions[0].step if other.infractions else 0
+    assert int(view.scene_panel.step_slider.value) == min(first, dr.steps)
+    _shot(page, "closed-loop-route.png")
