@@ -289,6 +289,13 @@ def drive_view(scene: Scene, result: SimResult, imagined: Sequence[Imagined] = (
         rewards={}, vehicle=None, step_rewards={}, step_valid=None)
 
 
+def _stack(segs: list[np.ndarray], cols: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Segment arrays (n_i, 2, 3) and their colours as one (N, 2, 3) pair (N = 0: empty)."""
+    if not segs:
+        return np.zeros((0, 2, 3), np.float32), np.zeros((0, 2, 3), np.uint8)
+    return np.concatenate(segs), np.ascontiguousarray(np.concatenate(cols))
+
+
 def _strips(paths: list[np.ndarray], colors: list[np.ndarray], z: float
             ) -> tuple[np.ndarray, np.ndarray]:
     segs, cols = [], []
@@ -299,9 +306,7 @@ def _strips(paths: list[np.ndarray], colors: list[np.ndarray], z: float
         s[:, 0, :2], s[:, 1, :2], s[..., 2] = p[:-1], p[1:], z
         segs.append(s)
         cols.append(np.broadcast_to(np.asarray(c, np.uint8), (len(s), 2, 3)))
-    if not segs:
-        return np.zeros((0, 2, 3), np.float32), np.zeros((0, 2, 3), np.uint8)
-    return np.concatenate(segs), np.ascontiguousarray(np.concatenate(cols))
+    return _stack(segs, cols)
 
 
 def _ticks(paths: list[np.ndarray], colors: list[np.ndarray], z: float
@@ -320,9 +325,7 @@ def _ticks(paths: list[np.ndarray], colors: list[np.ndarray], z: float
         s[:, 0, :2], s[:, 1, :2], s[..., 2] = mid - left, mid + left, z
         segs.append(s)
         cols.append(np.broadcast_to(np.asarray(c, np.uint8), (len(s), 2, 3)))
-    if not segs:
-        return np.zeros((0, 2, 3), np.float32), np.zeros((0, 2, 3), np.uint8)
-    return np.concatenate(segs), np.ascontiguousarray(np.concatenate(cols))
+    return _stack(segs, cols)
 
 
 def overlay(d: ClosedLoopDrive, step: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:

@@ -7,6 +7,8 @@ import shutil
 import time
 from pathlib import Path
 
+import numpy as np
+
 ARTIFACTS = Path(__file__).resolve().parents[3] / "test-artifacts" / "workbench"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update",
@@ -74,3 +76,29 @@ def dismiss_notices(page) -> None:
         except Error:
             break
 
+
+def look_down(page, view, xy) -> None:
+    """Point the browser's camera straight down at ``xy`` and click the canvas's centre."""
+    x, y = (float(v) for v in xy)
+    cam = view.client.camera
+    cam.position = (x, y - 0.05, 40.0)
+    cam.look_at = (x, y, 0.0)
+    wait_until(lambda: np.allclose(view.client.camera.position, (x, y - 0.05, 40.0), atol=0.2)
+               and np.allclose(view.client.camera.look_at, (x, y, 0.0), atol=0.2),
+               what="the browser's camera")
+    time.sleep(1.0)
+    bb = page.locator("canvas").first.bounding_box()
+    page.mouse.click(bb["x"] + bb["width"] / 2, bb["y"] + bb["height"] / 2)
+
+
+def open_first_infraction(page, view):
+    """In the Failures tab of a loaded eval folder: pick the first infraction of the worst
+    route that has one, open it and wait for its rerun; returns (route row, infraction)."""
+    row = next(r for r in view.failures.folder.rows if r.infractions)
+    label = next(o for o in view.failures.pick.options if o.startswith(row.route_id))
+    pick(page, "Infraction", label)
+    wait_until(lambda: view.failures.pick.value == label, what="the infraction picked")
+    page.get_by_role("button", name="Open infraction").click()
+    page.get_by_text("Opened").first.wait_for(timeout=90_000)
+    wait_until(view.idle, timeout=90, what="the rerun")
+    return row, row.infractions[0]

@@ -16,6 +16,7 @@ from maple.errors import MapleInputError
 from maple.scene.io import load_scene, save_scene
 from tests.workbench.app.browser import (
     ARTIFACTS,
+    look_down,
     open_page,
     pick,
     set_number,
@@ -270,15 +271,7 @@ def test_redraws_reuse_handles_and_a_browser_click_picks(browser, app):
         target = trace.agent_ids[0][2]
         x, y = (float(v) for v in centers[ids.index(target)])
     assert view.selected is None  # no gizmo over the boxes
-    cam = view.client.camera
-    cam.position = (x, y - 0.05, 40.0)  # straight down onto the agent (look_at after)
-    cam.look_at = (x, y, 0.0)
-    wait_until(lambda: np.allclose(view.client.camera.position, (x, y - 0.05, 40.0), atol=0.2)
-               and np.allclose(view.client.camera.look_at, (x, y, 0.0), atol=0.2),
-               what="the browser's camera over the agent")
-    time.sleep(1.0)
-    bb = page.locator("canvas").first.bounding_box()
-    page.mouse.click(bb["x"] + bb["width"] / 2, bb["y"] + bb["height"] / 2)
+    look_down(page, view, (x, y))  # straight down onto the agent, a click on it
     wait_until(lambda: view.selected == target, what="the clicked agent's selection")
     page.get_by_role("tab", name="Edit").click()
     page.get_by_text(f"{target}").first.wait_for(timeout=30_000)

@@ -14,6 +14,7 @@ from maple.eval.suites import get_suite
 from tests.workbench.app.browser import (
     ARTIFACTS,
     dismiss_notices,
+    open_first_infraction,
     open_page,
     pick,
     set_number,
@@ -143,14 +144,7 @@ def test_an_infraction_plays_its_closed_loop_up_to_it(browser, maple_eval_app):
     page.get_by_text("worst first").first.wait_for(timeout=60_000)
     folder = view.failures.folder
     assert folder.policy["kind"] == "maple"
-    row = next(r for r in folder.rows if r.infractions)
-    inf = row.infractions[0]
-    label = next(o for o in view.failures.pick.options if o.startswith(row.route_id))
-    pick(page, "Infraction", label)
-    wait_until(lambda: view.failures.pick.value == label, what="the infraction picked")
-    page.get_by_role("button", name="Open infraction").click()
-    page.get_by_text("Opened").first.wait_for(timeout=90_000)
-    wait_until(view.idle, timeout=90, what="the rerun")
+    row, inf = open_first_infraction(page, view)
     page.get_by_role("button", name="Play closed loop").click()
     wait_until(lambda: _playing(view), timeout=120, what="the closed loop")
     page.get_by_role("tab", name="Closed loop").click()  # its table beside the player

@@ -13,7 +13,14 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from tests.workbench.app.browser import ARTIFACTS, open_page, pick, set_number, wait_until
+from tests.workbench.app.browser import (
+    ARTIFACTS,
+    look_down,
+    open_page,
+    pick,
+    set_number,
+    wait_until,
+)
 from workbench import views
 from workbench.edits import SetSize, nearest_lane
 
@@ -47,20 +54,6 @@ def snap(page, name: str) -> None:
 def start_pose(view, aid: str) -> np.ndarray:
     sc = view.session.scene
     return sc.agents.states[sc.agents.ids.index(aid), view.session.t]
-
-
-def look_down(page, view, xy) -> None:
-    """Point the browser's camera straight down at ``xy`` and click the canvas's centre."""
-    x, y = (float(v) for v in xy)
-    cam = view.client.camera
-    cam.position = (x, y - 0.05, 40.0)
-    cam.look_at = (x, y, 0.0)
-    wait_until(lambda: np.allclose(view.client.camera.position, (x, y - 0.05, 40.0), atol=0.2)
-               and np.allclose(view.client.camera.look_at, (x, y, 0.0), atol=0.2),
-               what="the browser's camera")
-    time.sleep(1.0)
-    bb = page.locator("canvas").first.bounding_box()
-    page.mouse.click(bb["x"] + bb["width"] / 2, bb["y"] + bb["height"] / 2)
 
 
 def settled(view, edits: int):

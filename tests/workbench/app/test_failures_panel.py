@@ -8,7 +8,14 @@ import pytest
 from maple.eval.runner import PolicySpec, evaluate, write_report
 from maple.eval.suites import get_suite
 from maple.scene.io import load_scene
-from tests.workbench.app.browser import ARTIFACTS, dismiss_notices, open_page, pick, wait_until
+from tests.workbench.app.browser import (
+    ARTIFACTS,
+    dismiss_notices,
+    open_first_infraction,
+    open_page,
+    pick,
+    wait_until,
+)
 from tests.workbench.app.conftest import eval_app
 
 
@@ -35,14 +42,7 @@ def test_an_infraction_opens_where_it_happened_and_saves_as_a_regression(browser
     page.get_by_text("worst first").first.wait_for(timeout=60_000)
     assert str(view.failures.path.value) == run
     folder = view.failures.folder
-    row = next(r for r in folder.rows if r.infractions)
-    inf = row.infractions[0]
-    label = next(o for o in view.failures.pick.options if o.startswith(row.route_id))
-    pick(page, "Infraction", label)
-    wait_until(lambda: view.failures.pick.value == label, what="the infraction picked")
-    page.get_by_role("button", name="Open infraction").click()
-    page.get_by_text("Opened").first.wait_for(timeout=90_000)
-    wait_until(lambda: view.idle(), timeout=90, what="the rerun")
+    row, inf = open_first_infraction(page, view)
     ses = view.session
     want = folder.scene(row.route_id)
     assert ses.scene.meta.scene_id == want.meta.scene_id
