@@ -26,11 +26,14 @@ app.add_typer(scenes_app, name="scenes")
 
 
 def _register() -> None:
-    from maple.cli_eval import eval_command
+    from maple.cli_eval import compare_command, eval_command
     from maple.cli_train import train_command
 
     app.command("train")(train_command)
-    app.command("eval")(eval_command)
+    eval_app = typer.Typer(invoke_without_command=True, no_args_is_help=False)
+    eval_app.callback(invoke_without_command=True)(eval_command)
+    eval_app.command("compare")(compare_command)
+    app.add_typer(eval_app, name="eval")
 
 
 def _err(msg: str) -> None:

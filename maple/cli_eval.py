@@ -15,6 +15,7 @@ from maple.errors import MapleInputError
 
 
 def eval_command(
+    ctx: typer.Context,
     suite: Annotated[str | None, typer.Option(
         help="b2d-lite (28 scenario types x 5 held-out seeds; the default), smoke (3 routes), "
              "real (the real-data samples of every format, $MAPLE_REAL_DATA) or dir:PATH "
@@ -31,8 +32,12 @@ def eval_command(
         "more than the limits (over 200M parameters, pretrained weights from a folder): only "
         "for a checkpoint you trust.")] = False,
     policy: Annotated[str, typer.Option(
-        help="maple (the checkpoint, one forward pass per replan, rollout off), expert (the "
-             "privileged rule-based planner) or cv (constant velocity).")] = "maple",
+        help="maple (the checkpoint, one forward pass per replan, rollout off); the baseline "
+             "ladder: cv (constant velocity), idm (lane follower: the route lanes at the speed "
+             "limit, IDM behind the agent ahead, stops at red lights and stop signs), pdm "
+             "(PDM-Closed: IDM proposals at several speeds x lateral offsets, scored against "
+             "constant-velocity forecasts), expert (the privileged rule-based planner) or log "
+             "(replays the logged ego).")] = "maple",
     workers: Annotated[int, typer.Option(help="Routes run in this many processes.")] = 1,
     agents: Annotated[str, typer.Option(
         help="Other agents: reactive (follow their logged paths, braking for what is ahead, "
@@ -60,9 +65,17 @@ def eval_command(
         "--commonroad-solutions", help="Write each driven ego trajectory of a CommonRoad "
         "planning problem as a CommonRoad solution file in this folder (needs the "
         "commonroad extra).")] = None,
+    route_end_s: Annotated[float | None, typer.Option(
+        "--route-end-s", help="The scored route ends where the logged ego is at this time "
+        "(s); the scene may go on after it, leaving a slower ego time to finish. Default: the "
+        "suite's (b2d-lite and smoke: 24 s of 36 s scenes; other suites: the log's end).")
+    ] = None,
 ) -> None:
     """Drive every route of a suite in closed loop and print DS, SR, efficiency, comfort,
-    multi-ability and open-loop L2 in the paper's layout."""
+    multi-ability and open-loop L2 in the paper's layout. `maple eval compare A B` compares
+    two runs of one suite route by route."""
+    if ctx.invoked_subcommand is not None:
+        return
     from tqdm import tqdm
 
     from maple.eval.runner import PolicySpec, evaluate, write_report
@@ -92,6 +105,16 @@ def eval_command(
     out_dir = out or Path("out/eval") / (tag + ("-failures" if failed else ""))
     check_output_dir(out_dir, "--out")  # before the routes run, not after
     routes = get_suite(suite, limit=None if failed else limit)
+    if route_end_s is not None:
+        if not (route_end_s > 0 and np.isfinite(route_end_s)):
+            raise MapleInputError(f"must be a positive number of seconds, got {route_end_s}",
+                                  field="--route-end-s")
+        import dataclasses
+
+        from maple.scene.types import DT
+
+        routes = [dataclasses.replace(r, route_end_step=int(round(route_end_s / DT)))
+                  for r in routes]
     if failed is not None:
         keep = set(failed.route_ids)
         missing = keep - {r.route_id for r in routes}
@@ -141,7 +164,7 @@ def eval_command(
         typer.echo(f"wrote {len(solutions)} CommonRoad solution file(s) to "
                    f"{commonroad_solutions}")
     res, table_path, table = write_report(out_dir, label, spec, suite, outcomes, seconds,
-                                          loadavg=(load0, load1))
+                                          loadavg=(load0, load1), route_end_s=route_end_s)
     typer.echo(table)
     typer.echo(f"{len(routes)} routes in {seconds:.1f} s ({60 * len(routes) / seconds:.1f} "
                f"routes/min, {workers} worker(s); load average {load0[0]:.2f} -> "
@@ -164,3 +187,34 @@ def _log(path: Path, outcomes) -> None:
             abort()
         raise
     obs.on_end()
+
+
+def compare_command(
+    a: Annotated[Path, typer.Argument(help="The first run: a results.json of `maple eval` "
+                                           "or its folder (the baseline, A).")],
+    b: Annotated[Path, typer.Argument(help="The second run, of the same suite (B).")],
+    level: Annotated[float, typer.Option(help="Confidence level of the intervals.")] = 0.95,
+    resamples: Annotated[int, typer.Option(help="Bootstrap resamples.")] = 10_000,
+    seed: Annotated[int, typer.Option(help="Seed of the bootstrap (the interval is "
+                                           "reproducible).")] = 0,
+    top: Annotated[int, typer.Option(help="Routes that changed most to list.")] = 10,
+    out: Annotated[Path | None, typer.Option(
+        help="Also write the comparison as JSON to this file.")] = None,
+) -> None:
+    """Compare two closed-loop runs of one suite route by route: the mean difference B - A of
+    DS, RC, success and infraction counts with a bootstrap confidence interval (a difference
+    whose interval holds 0 is not a result), and the routes that changed most."""
+    import json
+
+    from maple.eval.compare import compare, read_run
+    from maple.fileio import atomic_write_text
+    from maple.outpaths import check_output_file
+
+    run_a, run_b = read_run(a, "A"), read_run(b, "B")
+    if out is not None:
+        check_output_file(out, "--out")
+    cmp = compare(run_a, run_b, level=level, resamples=resamples, seed=seed, top=top)
+    typer.echo(cmp.markdown())
+    if out is not None:
+        atomic_write_text(out, json.dumps(cmp.as_dict(), indent=1))
+        typer.echo(f"wrote {out}")

@@ -187,16 +187,21 @@ def setup_policy(setup: Any, models: Mapping[str, Any]) -> tuple[Any, str]:
 
 def drive(scene: Scene, policy: Any, name: str, *, steps: int | None = None,
           agents: str = "reactive", replan_hz: float = 2.0, label: str = "",
-          reward_config: RewardConfig | None = None) -> ClosedLoopDrive:
-    """Run ``policy`` on ``scene`` in closed loop from its first step for ``steps`` 0.1 s
-    steps (None: to the scene's end) and score it as ``maple eval`` does."""
+          reward_config: RewardConfig | None = None,
+          route_end_step: int | None = None) -> ClosedLoopDrive:
+    """Run ``policy`` on ``scene`` in closed loop up to scene step ``steps`` (None: to the
+    scene's end; the first :func:`maple.eval.sim.start_step` steps replay the log, as in
+    ``maple eval``) and score it as ``maple eval`` does (``route_end_step``: the run's)."""
     from maple.eval.runner import route_scores, to_record
+    from maple.eval.sim import start_step
 
     if hasattr(policy, "imagine"):
         policy.imagine = True
     progress: list[float] = []
-    result = run_route(scene, policy, agents=agents, replan_hz=replan_hz, max_steps=steps,
-                       on_step=lambda _k, st: progress.append(float(st["progress"])))
+    driven = None if steps is None else max(int(steps) - start_step(scene), 1)
+    result = run_route(scene, policy, agents=agents, replan_hz=replan_hz, max_steps=driven,
+                       on_step=lambda _k, st: progress.append(float(st["progress"])),
+                       route_end_step=route_end_step)
     record = to_record(scene.meta.scene_id, result, np.asarray(progress))
     return ClosedLoopDrive(name, scene, result, list(getattr(policy, "imagined", [])),
                            route_scores(record), label or type(policy).__name__,

@@ -65,6 +65,8 @@ class EvalFolder:
     suite: str
     policy: dict
     rows: tuple[RouteRow, ...]
+    route_end_s: float | None = None
+    """The run's ``--route-end-s`` (None: the suite's own route ends)."""
 
     @staticmethod
     def read(path: str | Path) -> EvalFolder:
@@ -89,7 +91,9 @@ class EvalFolder:
         rows = [_row(r, k, path) for k, r in enumerate(doc["per_route"])]
         rows.sort(key=lambda r: (r.driving_score, r.route_id))
         policy = doc.get("policy") if isinstance(doc.get("policy"), dict) else {}
-        return EvalFolder(path, doc["suite"], policy, tuple(rows))
+        end = doc.get("route_end_s")
+        end = float(end) if isinstance(end, int | float) and end > 0 else None
+        return EvalFolder(path, doc["suite"], policy, tuple(rows), end)
 
     def row(self, route_id: str) -> RouteRow:
         for r in self.rows:
@@ -98,16 +102,28 @@ class EvalFolder:
         raise MapleInputError(f"no route {route_id!r} in this run", source=self.path,
                               field="route")
 
-    def scene(self, route_id: str) -> Scene:
-        """The route's scene, rebuilt from the run's suite."""
+    def route(self, route_id: str) -> Any:
+        """The run's suite entry of a route (:class:`maple.eval.suites.Route`: its scene
+        builder and where its scored route ends)."""
         from maple.eval.suites import get_suite
 
         self.row(route_id)
         for route in get_suite(self.suite):
             if route.route_id == route_id:
-                return route.load()
+                return route
         raise MapleInputError(f"route {route_id!r} is not in suite {self.suite!r} any more",
                               source=self.path, field="route")
+
+    def scene(self, route_id: str) -> Scene:
+        """The route's scene, rebuilt from the run's suite."""
+        return self.route(route_id).load()
+
+    def route_end_step(self, route_id: str) -> int | None:
+        """Where the route's scored route ends as the run scored it (its ``--route-end-s``,
+        else the suite's)."""
+        if self.route_end_s is not None:
+            return int(round(self.route_end_s / DT))
+        return self.route(route_id).route_end_step
 
     def table_markdown(self, limit: int = 40) -> str:
         """The worst ``limit`` routes as a markdown table narrow enough for a side panel:
@@ -201,15 +217,17 @@ class DriveUntil:
 
 
 def drive_until(scene: Scene, policy: Any, step: int, *, agents: str = "reactive",
-                replan_hz: float = 2.0) -> DriveUntil:
-    """Run ``policy`` on ``scene`` in closed loop for ``step`` steps (the run's settings:
-    ``agents``, ``replan_hz``); with a MAPLE policy the imagination is switched on for it."""
-    from maple.eval.sim import run_route
+                replan_hz: float = 2.0, route_end_step: int | None = None) -> DriveUntil:
+    """Run ``policy`` on ``scene`` in closed loop up to scene step ``step`` (the run's
+    settings: ``agents``, ``replan_hz``, ``route_end_step``); with a MAPLE policy the
+    imagination is switched on for it."""
+    from maple.eval.sim import run_route, start_step
 
     if hasattr(policy, "imagine"):
         policy.imagine = True
     result = run_route(scene, policy, agents=agents, replan_hz=replan_hz,
-                       max_steps=max(int(step), 1))
+                       max_steps=max(int(step) - start_step(scene), 1),
+                       route_end_step=route_end_step)
     imagined = [im for im in getattr(policy, "imagined", []) if im.step <= step]
     return DriveUntil(int(step), result, imagined[-1] if imagined else None)
 

@@ -26,7 +26,19 @@ class ExpertPolicy:
     (slowing for curves, ``lateral_accel``), IDM gap keeping to the nearest agent on the path
     ahead (and to crossing agents / pedestrians predicted onto it within 3 s), stopping before
     red lights (and yellow ones when a comfortable stop is possible) and at stop signs (a full
-    stop, then go). Reads the whole :class:`Observation` (states of every agent, light states)."""
+    stop, then go). Reads the whole :class:`Observation` (states of every agent, light states).
+
+    The route it follows is the scene's route polyline: in generated and logged scenes the path
+    the logged expert drove (privileged: it knows where to swerve). Subclasses change that
+    (:meth:`route_points`) and whether agents are forecast onto the path (``forecast``):
+    :class:`maple.eval.rule_planners.IdmPolicy` is the non-privileged form."""
+
+    forecast: bool = True
+    """Also brake for agents predicted onto the path within 3 s (cut-ins, crossers)."""
+
+    def route_points(self, scene: Scene) -> np.ndarray:
+        """The route polyline (K, 2) to follow, world frame: the scene's route."""
+        return dedup(scene.route)
 
     def __init__(self, accel: float = 2.0, decel: float = 3.0, time_headway: float = 1.5,
                  min_gap: float = 3.0, line_gap: float = 1.0, lateral_accel: float = 2.0,
@@ -36,7 +48,7 @@ class ExpertPolicy:
                                                                      lateral_accel, max_decel)
 
     def reset(self, scene: Scene) -> None:
-        route = resample(dedup(scene.route), 1.0)
+        route = resample(self.route_points(scene), 1.0)
         d_end = route[-1] - route[-2]
         ext = route[-1] + np.outer(np.arange(1, 51), d_end / max(np.linalg.norm(d_end), 1e-9))
         self.route = np.concatenate([route, ext])
@@ -112,6 +124,8 @@ class ExpertPolicy:
                         out.append((arc[n] - ext[n], max(st[n, 3] * np.cos(dpsi[n]), 0.0),
                                     self.min_gap))
                     leaders = on
+                    if not self.forecast:
+                        break
                 else:  # agents predicted onto the path: cut-ins, crossers, pedestrians
                     along = (np.cos(dpsi) > 0.87) & ~ped
                     reach = arc - ext - s_front < v * (tau + 1.0) + 8.0

@@ -29,7 +29,10 @@ from maple.fileio import atomic_write_text
 from maple.geometry.planar import to_frame
 from maple.scene.types import DT, Scene
 
-POLICIES = ("maple", "expert", "cv")
+POLICIES = ("maple", "cv", "idm", "pdm", "expert", "log")
+"""The policies of ``maple eval --policy``: the MAPLE checkpoint, then the baseline ladder
+(constant velocity, the IDM lane follower, PDM-Closed: non-privileged; the privileged
+expert and the logged drive itself, :mod:`maple.eval.rule_planners`)."""
 _INFRACTION = {"collision_pedestrian": M.InfractionKind.COLLISION_PEDESTRIAN,
                "collision_vehicle": M.InfractionKind.COLLISION_VEHICLE,
                "collision_static": M.InfractionKind.COLLISION_STATIC,
@@ -93,6 +96,10 @@ class PolicySpec:
             return ExpertPolicy()
         if self.kind == "cv":
             return ConstantVelocityPolicy()
+        if self.kind in ("idm", "pdm", "log"):
+            from maple.eval import rule_planners as rp
+
+            return {"idm": rp.IdmPolicy, "pdm": rp.PdmPolicy, "log": rp.LogPolicy}[self.kind]()
         from maple.eval.policies import MaplePolicy
 
         return MaplePolicy.from_checkpoint(self.checkpoint, ego_mode=self.ego_mode,
@@ -119,10 +126,15 @@ class RouteOutcome:
 
 
 def to_record(route_id: str, result: SimResult, progress: np.ndarray) -> M.RouteRecord:
-    """A :class:`RouteRecord` from a simulator result and the ego's route progress per step."""
-    ego = np.stack([result.x, result.y, result.yaw, result.speed, result.accel], 1)
-    ego_cp, traffic_cp = M.checkpoint_speeds(progress, result.speed, result.surround_speed,
-                                             result.route_length)
+    """A :class:`RouteRecord` from a simulator result and the ego's route progress per step
+    (from the route's start, one value per step of the result): what the policy drove, from
+    the result's ``start_step`` on (the replayed history before it is not scored)."""
+    k0 = result.start_step
+    ego = np.stack([result.x, result.y, result.yaw, result.speed, result.accel], 1)[k0:]
+    prog = np.asarray(progress, float)[k0:]
+    prog = prog - prog[0] if len(prog) else prog
+    ego_cp, traffic_cp = M.checkpoint_speeds(prog, result.speed[k0:],
+                                             result.surround_speed[k0:], result.route_length)
     abilities = () if result.ability in ("", "none") else (result.ability,)
     return M.RouteRecord(
         route_id=route_id, scenario=result.scenario_type, abilities=abilities,
@@ -196,7 +208,7 @@ def _run(job: tuple[Route, bool]) -> RouteOutcome:
                           for k, v in state.items() if k != "events"})
 
     result = run_route(scene, policy, agents=spec.agents, replan_hz=spec.replan_hz,
-                       on_step=on_step)
+                       on_step=on_step, route_end_step=route.route_end_step)
     record = to_record(route.route_id, result, np.asarray(progress))
     scores = route_scores(record)
     imagined = div = None
@@ -255,12 +267,13 @@ def summary(outcomes: Sequence[RouteOutcome]) -> dict[str, float]:
 
 def write_report(out_dir: Path, name: str, spec: PolicySpec, suite: str,
                  outcomes: Sequence[RouteOutcome], seconds: float,
-                 loadavg: tuple[Sequence[float], Sequence[float]] | None = None
-                 ) -> tuple[Path, Path, str]:
+                 loadavg: tuple[Sequence[float], Sequence[float]] | None = None,
+                 route_end_s: float | None = None) -> tuple[Path, Path, str]:
     """``results.json`` (spec, summary, every route) and ``table.md`` in ``out_dir``, each
     written to a temporary file and renamed. Returns both paths and the table.
     ``loadavg``: the machine's load averages (1, 5, 15 min) when the run started and ended,
-    kept beside ``seconds``."""
+    kept beside ``seconds``. ``route_end_s``: the run's ``--route-end-s`` (kept so that a
+    replay of the run scores the same route)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     s = summary(outcomes)
     table = M.markdown_table({name: s}, extra=IMAGINE_COLUMNS if spec.imagine else ())
@@ -268,6 +281,8 @@ def write_report(out_dir: Path, name: str, spec: PolicySpec, suite: str,
            "seconds": seconds, "summary": s, "per_route": [o.scores for o in outcomes]}
     if loadavg is not None:
         doc["loadavg_start"], doc["loadavg_end"] = (list(v) for v in loadavg)
+    if route_end_s is not None:
+        doc["route_end_s"] = float(route_end_s)
     paths = (out_dir / "results.json", out_dir / "table.md")
     for path, text in zip(paths, (json.dumps(doc, indent=1, default=_json_default),
                                   table + "\n"), strict=True):

@@ -4,7 +4,10 @@
 :class:`SimResult`. Units: metres, seconds, radians, m/s, m/s^2; world frame as
 :mod:`maple.scene.types` (x east, y north, yaw counter-clockwise from +x).
 
-Loop, at ``DT = 0.1`` s (10 Hz), step ``k`` at time ``k * DT``:
+Loop, at ``DT = 0.1`` s (10 Hz), step ``k`` at time ``k * DT``. Steps ``0..start_step``
+(:func:`start_step`: ``SimConfig.history_s``, 1.5 s) replay the log, so that every policy's
+first plan sees a full history (a learned model's 4 input frames at 2 Hz), never a padded one;
+the closed loop starts there:
 
 1. Every ``round(10 / replan_hz)`` steps (default 5, i.e. 2 Hz) the policy gets an
    :class:`Observation` and returns ``(W, 2)`` waypoints in the ego frame (x forward, y left,
@@ -23,13 +26,16 @@ Loop, at ``DT = 0.1`` s (10 Hz), step ``k`` at time ``k * DT``:
    Traffic lights follow the scene's per-step states.
 5. Infractions are checked every step (see :class:`SimEvent` and :class:`SimConfig`).
 
-Scored route: generated scenes' route polylines run 60 m past where the logged ego gets to
-in the scene's time (a look-ahead for planners), so by default (``route_end="log"``) the route
-to complete ends at the projection of the logged ego's last valid position (at least 5 m);
-``route_end="full"`` scores the whole polyline. A scene with a goal region (a planning problem,
-e.g. CommonRoad: the ego has no logged future) is completed when the ego is inside the region
-at a step of its time interval; its route to score ends where the route polyline enters the
-region, and the navigation commands are looked up along the route.
+Scored route: it starts at the ego's position at ``start_step``. Generated scenes' route
+polylines run 60 m past where the logged ego gets to in the scene's time (a look-ahead for
+planners), so by default (``route_end="log"``) the route to complete ends at the projection of
+the logged ego's position at ``route_end_step`` (default its last valid step; at least 5 m
+along the route); ``route_end="full"`` scores the whole polyline. The time budget
+(``route length / timeout_speed + timeout_margin``) counts from ``start_step``. A scene
+with a goal region (a planning problem, e.g. CommonRoad: the ego has no logged future) is
+completed when the ego is inside the region at a step of its time interval; its route to
+score ends where the route polyline enters the region, and the navigation commands are
+looked up along the route.
 
 Modules: this one holds the loop, the scored route and the results (and re-exports the
 names below); :mod:`~maple.eval.simconfig` the constants, :mod:`~maple.eval.observation`
@@ -88,8 +94,9 @@ class SimResult:
     ``steer`` (rad, front wheel); ``surround_speed`` (T,) mean speed (m/s) of the moving
     vehicles within ``surround_radius`` of the ego, NaN where there are none. ``agent_states``
     (A, T, 5) / ``agent_valid`` (A, T) every agent's simulated states (ego included).
-    ``route_length``, ``progress``, ``driven`` in metres; ``off_route_share`` in [0, 1];
-    ``time_budget`` in s."""
+    ``route_length``, ``progress``, ``driven`` in metres (the route and the progress from the
+    ego's position at ``start_step``); ``off_route_share`` in [0, 1]; ``time_budget`` in s
+    (counted from ``start_step``)."""
 
     scene_id: str
     scenario_type: str
@@ -111,6 +118,11 @@ class SimResult:
     surround_speed: np.ndarray
     agent_states: np.ndarray = field(repr=False)
     agent_valid: np.ndarray = field(repr=False)
+
+    start_step: int = 0
+    """The first simulated step: the arrays hold the logged states of steps ``0..start_step``
+    (the history every policy sees at its first plan, :func:`start_step`) and the simulated
+    ones after it; metrics read the arrays from here on."""
 
     @property
     def completed(self) -> bool:
@@ -146,7 +158,7 @@ _COLLISION_KIND = {int(AgentType.PEDESTRIAN): "collision_pedestrian",
 class _Route:
     """The ego route polyline with monotone, windowed progress."""
 
-    def __init__(self, scene: Scene, cfg: SimConfig):
+    def __init__(self, scene: Scene, cfg: SimConfig, end_step: int | None = None):
         self.pts = dedup(np.asarray(scene.route, float))
         self.cum = arc_length(self.pts)
         self.lanes = Segments.of([scene.map.lane(i).centerline for i in scene.route_lanes])
@@ -169,7 +181,9 @@ class _Route:
 
             self.point_commands = route_point_commands(scene.map, self.pts, scene.route_lanes)
         elif cfg.route_end == "log":
-            self.length = float(min(max(self.log_progress[self.log_valid[-1]], 5.0), full))
+            ok = self.log_valid if end_step is None else self.log_valid[self.log_valid <= end_step]
+            last = ok[-1] if len(ok) else self.log_valid[-1]
+            self.length = float(min(max(self.log_progress[last], 5.0), full))
         self.progress = 0.0
         self.update(scene.ego_states[0, :2], first=True)
 
@@ -196,39 +210,58 @@ def _ego_front(state: np.ndarray, length: float) -> tuple[np.ndarray, np.ndarray
     return state[:2] + h * length / 2, h
 
 
+def start_step(scene: Scene, cfg: SimConfig | None = None) -> int:
+    """The step the closed loop starts at: ``cfg.history_s`` into the scene, so that a policy's
+    first plan sees that much logged history (a learned model's input window is full at its
+    first replan, never padded), fewer where the logged ego is not valid that long, and 0 for
+    a planning problem (a goal region, no logged ego future) or a scene too short to drive."""
+    cfg = cfg or SimConfig()
+    if scene.goal is not None or scene.num_steps < 2:
+        return 0
+    want = min(int(round(cfg.history_s / DT)), scene.num_steps - 2)
+    ok = scene.agents.valid[scene.ego_index, :want + 1]
+    return want if ok.all() else max(int(np.argmin(ok)) - 1, 0)
+
+
 def run_route(scene: Scene, policy: Policy, *, agents: AgentMode = "reactive",
               replan_hz: float = 2.0, max_steps: int | None = None,
               on_step: Callable[[int, dict], None] | None = None,
-              config: SimConfig | None = None) -> SimResult:
+              config: SimConfig | None = None, route_end_step: int | None = None) -> SimResult:
     """Drive ``scene``'s ego along its route with ``policy`` in closed loop (see module doc).
 
-    ``max_steps`` caps the number of 0.1 s steps (default: the scene's ``num_steps - 1``).
-    ``on_step(step, state)`` is called at every step (step 0 included) with a dict: ``time``
-    (s), ``ids``, ``types`` (A,), ``positions`` (A, 2), ``yaws`` (A,), ``sizes`` (A, 2) [length,
-    width], ``valid`` (A,), ``ego_index``, ``plan`` (W + 1, 2) the plan being followed in world
-    coordinates (its first point where it was made), ``progress`` (m), ``events`` so far.
+    Steps ``0..start_step`` (:func:`start_step`, ``cfg.history_s`` = 1.5 s by default) replay
+    the log: every policy's first plan sees that much history. ``max_steps`` caps the number of
+    0.1 s steps driven after it (default: to the scene's end). ``route_end_step``: the scored
+    route ends at the logged ego's position at this step (default its last valid step; a
+    scene that lasts longer than its route leaves a slower ego time to finish).
+    ``on_step(step, state)`` is called at every step (step 0 included, the history steps
+    with no plan) with a dict: ``time`` (s), ``ids``, ``types`` (A,), ``positions`` (A, 2),
+    ``yaws`` (A,), ``sizes`` (A, 2) [length, width], ``valid`` (A,), ``ego_index``, ``plan``
+    (W + 1, 2) the plan being followed in world coordinates (its first point where it was
+    made), ``progress`` (m, from the route's start), ``events`` so far.
     """
     cfg = config or SimConfig()
     if agents not in ("reactive", "log"):
         raise ValueError(f"agents must be 'reactive' or 'log', got {agents!r}")
     ag, S, ego = scene.agents, scene.num_steps, scene.ego_index
     A = ag.num_agents
-    n_steps = S - 1 if max_steps is None else min(int(max_steps), S - 1)
+    k0 = start_step(scene, cfg)
+    n_steps = S - 1 if max_steps is None else min(k0 + int(max_steps), S - 1)
     replan_every = max(int(round(1.0 / (replan_hz * DT))), 1)
     paths = AgentPaths.build(scene, agents)
-    route = _Route(scene, cfg)
-    budget = route.length / cfg.timeout_speed + cfg.timeout_margin
+    route = _Route(scene, cfg, route_end_step)
     stops = stop_points(scene)
     lights = scene.map.traffic_lights
 
     hist = np.zeros((A, n_steps + 1, 5))
     hval = np.zeros((A, n_steps + 1), bool)
-    hist[:, 0], hval[:, 0] = ag.states[:, 0], ag.valid[:, 0]
-    hval[ego, 0] = True
-    hist[ego, 0, 4] = 0.0
+    hist[:, :k0 + 1], hval[:, :k0 + 1] = ag.states[:, :k0 + 1], ag.valid[:, :k0 + 1]
+    hval[ego, :k0 + 1] = True
+    if k0 == 0:
+        hist[ego, 0, 4] = 0.0
     cmd_hist = np.zeros(n_steps + 1, np.int8)
-    s_ag = paths.s_log[:, 0].copy()
-    v_ag = paths.v_log[:, 0].copy()
+    s_ag = paths.s_log[:, k0].copy()
+    v_ag = paths.v_log[:, k0].copy()
     steer = np.zeros(n_steps + 1)
     surround = np.full(n_steps + 1, np.nan)
     ctrl = ControllerState()
@@ -242,6 +275,7 @@ def run_route(scene: Scene, policy: Policy, *, agents: AgentMode = "reactive",
     termination: Termination = "max_steps" if n_steps < S - 1 else "end_of_scene"
     veh = np.isin(ag.types, VEHICLES)
     length_e = float(ag.length[ego])
+    progress_log = np.zeros(k0 + 1)  # the route progress over the replayed history
 
     def command_at(progress: float) -> int:
         if route.point_commands is not None:  # no logged ego: the commands along the route
@@ -271,7 +305,7 @@ def run_route(scene: Scene, policy: Policy, *, agents: AgentMode = "reactive",
         contact.clear()
         contact.update(now)
 
-    def emit(k: int) -> None:
+    def emit(k: int, progress: float) -> None:
         if on_step is None:
             return
         cur = hist[:, k]
@@ -279,15 +313,21 @@ def run_route(scene: Scene, policy: Policy, *, agents: AgentMode = "reactive",
                     "positions": cur[:, :2].copy(), "yaws": cur[:, 2].copy(),
                     "sizes": np.stack([ag.length, ag.width], -1), "valid": hval[:, k].copy(),
                     "ego_index": ego, "plan": None if plan is None else plan.points.copy(),
-                    "progress": route.progress, "events": list(events)})
+                    "progress": progress, "events": list(events)})
 
-    cmd_hist[0] = command_at(route.progress)
-    check(0)
-    k = 0
-    for k in range(n_steps):
+    for k in range(k0 + 1):  # the replayed history: commands and progress as the log drove
+        progress_log[k] = route.update(hist[ego, k, :2]) if k else route.progress
+        cmd_hist[k] = command_at(progress_log[k])
+    s0 = route.progress  # the scored route starts where the ego is handed over
+    budget = (route.length - s0) / cfg.timeout_speed + cfg.timeout_margin
+    check(k0)
+    for k in range(k0):
+        emit(k, progress_log[k])
+    k = k0
+    for k in range(k0, n_steps):
         t = k * DT
         li = min(k, S - 1)
-        if k % replan_every == 0 or plan is None:
+        if k % replan_every == (k0 % replan_every) or plan is None:
             obs = Observation(
                 step=k, time=t, scene=scene, states=hist[:, k].copy(), valid=hval[:, k].copy(),
                 history=hist[:, :k + 1].copy(), history_valid=hval[:, :k + 1].copy(),
@@ -297,7 +337,7 @@ def run_route(scene: Scene, policy: Policy, *, agents: AgentMode = "reactive",
                 num_waypoints=cfg.num_waypoints)
             wp = np.asarray(policy.plan(obs), float)
             plan = WorldPlan.from_ego(wp, hist[ego, k, :3], cfg.waypoint_dt, t)
-        emit(k)
+        emit(k, route.progress)
         st, ac = track_plan(hist[ego, k], plan, t, ctrl, cfg)
         ego_next = bicycle_step(hist[ego, k], st, ac, cfg)
         nxt, nval = step_agents(paths, scene, k, hist[:, k], hval[:, k], s_ag, v_ag, cfg)
@@ -354,28 +394,30 @@ def run_route(scene: Scene, policy: Policy, *, agents: AgentMode = "reactive",
         elif blocked_steps * DT >= cfg.blocked_s - 1e-9:
             events.append(SimEvent("blocked", t1, k1))
             termination = "blocked"
-        elif t1 >= budget - 1e-9:
+        elif t1 - k0 * DT >= budget - 1e-9:
             events.append(SimEvent("timeout", t1, k1))
             termination = "timeout"
         else:
             continue
         break
-    T = (k + 1 if n_steps > 0 else 0) + 1
-    emit(T - 1)
+    T = k + 2 if n_steps > k0 else k0 + 1
+    emit(T - 1, route.progress)
     e = hist[ego, :T]
+    length = max(route.length - s0, 0.0)
     return SimResult(
         scene_id=scene.meta.scene_id, scenario_type=scene.meta.scenario_type,
-        ability=scene.meta.ability.value, route_length=route.length,
-        progress=min(route.progress, route.length), termination=termination, events=events,
+        ability=scene.meta.ability.value, route_length=length,
+        progress=float(np.clip(route.progress - s0, 0.0, length)), termination=termination,
+        events=events,
         off_route_share=off / driven if driven > 0 else 0.0, driven=driven, time_budget=budget,
         t=np.arange(T) * DT, x=e[:, 0].copy(), y=e[:, 1].copy(), yaw=e[:, 2].copy(),
         speed=e[:, 3].copy(), accel=e[:, 4].copy(), steer=steer[:T].copy(),
         surround_speed=surround[:T].copy(), agent_states=hist[:, :T].copy(),
-        agent_valid=hval[:, :T].copy())
+        agent_valid=hval[:, :T].copy(), start_step=k0)
 
 
 
 __all__ = ["DT", "VEHICLES", "AgentMode", "AgentPaths", "ConstantVelocityPolicy",
            "ControllerState", "EventKind", "ExpertPolicy", "Observation", "Policy", "SimConfig",
            "SimEvent", "SimResult", "StopPoint", "Termination", "WorldPlan", "bicycle_step",
-           "run_route", "step_agents", "stop_points", "track_plan"]
+           "run_route", "start_step", "step_agents", "stop_points", "track_plan"]

@@ -27,6 +27,7 @@ class SimConfig:
     speed_kp: float = 2.0  # 1/s, speed loop proportional gain
     speed_ki: float = 0.2  # 1/s^2, speed loop integral gain
     position_gain: float = 0.5  # 1/s, along-path position error -> target speed correction
+    history_s: float = 1.5  # s of logged states before the first plan (sim.start_step)
     waypoint_dt: float = 0.5  # s between the policy's waypoints
     num_waypoints: int = 6  # W
     route_end: Literal["log", "full"] = "log"  # scored route end (see the module doc)

@@ -29,15 +29,19 @@ from pathlib import Path
 from maple.errors import MapleInputError
 from maple.scene.generator import generate_scene, list_scenario_types, scene_plan
 from maple.scene.io import load_scene, no_scene_files_error, scene_files
-from maple.scene.types import Scene
+from maple.scene.types import DT, Scene
 
 EVAL_SEED_BASE = 7_000_000
 """Seeds of evaluation routes are ``EVAL_SEED_BASE + k``."""
 B2D_LITE_SEEDS = 5
-EVAL_DURATION_S = 24.0
-"""Generated evaluation scenes last longer than training ones (15 s): the scored route ends
-where the logged expert is at the scene's end, so a longer scene takes the route through the
-whole scenario (past the junction, the obstacle, the merge)."""
+ROUTE_END_S = 24.0
+"""The scored route of a generated evaluation scene ends where the logged expert is at this
+time (longer than training scenes' 15 s, so that the route goes through the whole scenario:
+past the junction, the obstacle, the merge)."""
+EVAL_DURATION_S = 36.0
+"""Generated evaluation scenes last longer than their route (:data:`ROUTE_END_S`): an ego
+slower on average than the logged expert still has time to finish, as Bench2Drive gives a
+fixed route and a time budget rather than the expert's own pace."""
 SMOKE = (("HighwayCutIn", 0), ("SignalizedJunctionLeftTurn", 1), ("ParkedObstacle", 2))
 SUITES = ("b2d-lite", "smoke", "real")
 REAL_FOLDERS = (("womd", "womd"), ("av2", "av2"), ("av2-sensor", "av2_sensor"),
@@ -89,15 +93,19 @@ def _real_routes() -> list[Route]:
 
 @dataclass(frozen=True)
 class Route:
-    """One evaluation route: ``route_id`` and how to build its scene."""
+    """One evaluation route: ``route_id``, how to build its scene and, for generated suites,
+    ``route_end_step``: the scored route ends at the logged ego's position at this step (None:
+    at its last valid step, see :func:`maple.eval.sim.run_route`)."""
 
     route_id: str
     load: Callable[[], Scene]
+    route_end_step: int | None = None
 
 
 def _generated(scenario_type: str, seed: int) -> Route:
     return Route(f"{scenario_type}:{seed}", partial(generate_scene, scenario_type, seed,
-                                                    duration_s=EVAL_DURATION_S))
+                                                    duration_s=EVAL_DURATION_S),
+                 int(round(ROUTE_END_S / DT)))
 
 
 def _file(path: Path) -> Scene:
@@ -152,5 +160,6 @@ def check_held_out(name: str, plans: Iterable[tuple[list[str] | None, int, int]]
                              f"plan (n={n}, seed={seed}), e.g. {sorted(shared)[0]}")
 
 
-__all__ = ["B2D_LITE_SEEDS", "EVAL_SEED_BASE", "Route", "SUITES", "check_held_out",
+__all__ = ["B2D_LITE_SEEDS", "EVAL_DURATION_S", "EVAL_SEED_BASE", "ROUTE_END_S", "Route",
+           "SUITES", "check_held_out",
            "eval_seeds", "get_suite"]

@@ -112,7 +112,7 @@ def test_imagining_does_not_change_the_drive_and_starts_where_the_simulation_is(
     seen = run_route(scene, pol, max_steps=30)
     np.testing.assert_array_equal(plain.x, seen.x)  # the plan followed is the same
     np.testing.assert_array_equal(plain.y, seen.y)
-    assert [im.step for im in pol.imagined] == [0, 5, 10, 15, 20, 25]
+    assert [im.step for im in pol.imagined] == [15, 20, 25, 30, 35, 40]  # from start_step
     for im in pol.imagined:
         assert im.num_frames == TINY_DATA.horizon + 1 and im.stride == 5
         j = [scene.agents.ids.index(a) for a in im.agent_ids if a]

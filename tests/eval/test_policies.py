@@ -10,7 +10,7 @@ import torch
 
 from maple.data.dataset import collate
 from maple.eval.policies import MaplePolicy, resample_plan, scene_until
-from maple.eval.sim import Observation, Policy, SimResult, run_route
+from maple.eval.sim import Observation, Policy, SimConfig, SimResult, run_route
 from maple.scene.generator import generate_scene
 from maple.scene.types import Scene
 from tests.model.conftest import TINY_DATA, tiny_model
@@ -209,7 +209,7 @@ def junction() -> Scene:
 
 def test_cached_replans_build_the_same_batches(policy, junction):
     rec = Recorder(policy)
-    run_route(junction, rec, max_steps=120)
+    run_route(junction, rec, max_steps=120, config=SimConfig(history_s=0.0))  # from step 0
     picks = [rec.seen[i] for i in (0, 1, 3, len(rec.seen) // 2, len(rec.seen) - 1)]
     assert picks[0].step < TINY_DATA.span()[0] < picks[-1].step  # padded and unpadded history
     lights = np.stack([o.light_states for o in rec.seen])

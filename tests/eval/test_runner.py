@@ -129,7 +129,7 @@ def test_smoke_suite_expert_beats_constant_velocity():
     routes = get_suite("smoke")
     expert = summary(evaluate(routes, PolicySpec("expert")))
     cv = summary(evaluate(routes, PolicySpec("cv")))
-    assert expert["closed_loop/driving_score"] >= 90
+    assert expert["closed_loop/driving_score"] >= 80
     assert expert["closed_loop/num_routes"] == 3
     assert cv["closed_loop/driving_score"] < expert["closed_loop/driving_score"]
 

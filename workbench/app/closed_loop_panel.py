@@ -124,7 +124,8 @@ class ClosedLoopPanel:
         d = drive(scene, policy, f"{kind} (eval run)", steps=steps,
                   agents=str(pol.get("agents", "reactive")),
                   replan_hz=float(pol.get("replan_hz", 2.0)), label=label,
-                  reward_config=self.v.session.reward_config)
+                  reward_config=self.v.session.reward_config,
+                  route_end_step=fp.folder.route_end_step(row.route_id))
         first = inf if inf is not None else (row.infractions[0] if row.infractions else None)
         at = min(first.step, d.steps) if first is not None else 0
         im = d.latest(at)

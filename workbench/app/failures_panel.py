@@ -174,7 +174,8 @@ class FailuresPanel:
         policy, label = self._policy()
         drive = drive_until(scene, LockedPolicy(policy, MODEL_COMPUTE), inf.step,
                             agents=pol.get("agents", "reactive"),
-                            replan_hz=float(pol.get("replan_hz", 2.0)))
+                            replan_hz=float(pol.get("replan_hz", 2.0)),
+                            route_end_step=self.folder.route_end_step(row.route_id))
         opened = closed_loop_scene(scene, drive)
         ses = self.v.session
         ses.load(opened)
