@@ -121,6 +121,25 @@ class RewardConfig:
     """Weight of the summed vehicle-specific rewards in the total return."""
     w_ego: float = 1.0
     """Extra factor on the ego's own vehicle-specific reward."""
+    # What Bench2Drive's driving score prices, for the ego (0 / False: the paper's form)
+    ego_collision_cost: float = 20.0
+    """Subtracted once from the ego's vehicle reward when it collides in the rollout: more than
+    any wait can cost (at most T x no_progress_cost plus the forgone RC, about 8 + 5 at
+    T = 8), as the driving score prices a collision (x 0.5 .. 0.65) and a wait not at all."""
+    red_light_cost: float = 10.0
+    """Subtracted from the ego's vehicle reward per red-light crossing (DS x 0.7)."""
+    stop_sign_cost: float = 5.0
+    """Subtracted from the ego's vehicle reward per stop-sign line crossed without having come
+    below ``stopped_speed`` in the rollout before it (DS x 0.8)."""
+    stopped_speed: float = 0.5
+    """m/s: 'stopped' for the stop-sign term."""
+    excuse_waiting: bool = True
+    """No no-progress cost for a controlled agent while a leader, a red or yellow light's stop
+    line or a stop-sign line is within its stopping distance ahead (waiting there is right)."""
+    wait_decel: float = 3.0
+    """m/s^2: stopping distance v^2 / (2 wait_decel) + ``wait_margin`` for the excuse."""
+    wait_margin: float = 8.0
+    """m added to the stopping distance (and to half the two boxes' lengths for a leader)."""
 
     def __post_init__(self) -> None:
         positive = ("ttc_horizon", "ttc_step", "rc_norm", "dev_scale", "jerk_max", "ttc_clip",
@@ -153,7 +172,8 @@ class RewardInputs:
     boundaries (boundaries equal the centerline where ``map_has_bounds`` (N, M) is False);
     ``map_mask`` (N, M) bool; ``map_lane_id`` (N, M) int64 (-1 padding; a lane's segments share
     its id, in order); ``map_light`` (N, M, R) int64 :class:`~maple.scene.types.LightState` per
-    frame; ``dt`` (N,) float seconds between rollout frames.
+    frame; ``dt`` (N,) float seconds between rollout frames; ``map_stop_sign`` (N, M) bool the
+    segments whose lane ends at a stop sign (None: no stop signs known).
     """
 
     states: Tensor
@@ -171,6 +191,7 @@ class RewardInputs:
     map_lane_id: Tensor
     map_light: Tensor
     dt: Tensor
+    map_stop_sign: Tensor | None = None
 
     def validate(self) -> RewardInputs:
         """Checks shapes, dtypes and padding; raises ``ValueError``. Returns self."""
@@ -199,6 +220,10 @@ class RewardInputs:
         for name in ("states", "size", "ref_route", "map_points", "map_left", "map_right", "dt"):
             _check(getattr(self, name).is_floating_point(), f"{name}: dtype must be float")
         _check(bool((self.dt > 0).all()), "dt: must be positive")
+        if self.map_stop_sign is not None:
+            _check(tuple(self.map_stop_sign.shape) == (N, M)
+                   and self.map_stop_sign.dtype == torch.bool,
+                   "map_stop_sign: expected (N, M) bool")
         _check(bool((self.map_lane_id[~self.map_mask] == -1).all()), "map padding lane id != -1")
         _check(bool((self.planner >= -1).all()), "planner: ids must be >= 0, or -1 for padding")
         return self
@@ -216,7 +241,12 @@ class RewardTerms:
     masks ``step_valid`` (agent valid at frame d) and ``route_valid`` (valid at d - 1 and d and a
     reference route). Per rollout (N,): ``steps_without_collision`` int64 l, ``global_`` G,
     ``vehicle_total`` (w_ego r^e + sum_j r^{a_j}), ``diversity`` D, ``planners_used`` int64 n,
-    ``total`` R. Descriptor (N, Nc, 8) in [0, 1] with mask ``descriptor_valid``.
+    ``total`` R. Descriptor (N, Nc, 8) in [0, 1] with mask ``descriptor_valid``. Waiting and
+    the ego's priced events: ``held`` (N, Nc, T) bool a leader or a stop line within the
+    agent's stopping distance at frame d - 1 (its no-progress cost excused); ``ego_penalty``
+    (N,) the ego's collision, red-light and stop-sign costs (inside ``vehicle[:, 0]``);
+    ``ego_total`` (N,) = w_global G + w_vehicle w_ego r^e, the ego's own return (the GRPO
+    advantage of its actions, ``StageConfig.rl_ego_advantage``).
     """
 
     collision: Tensor
@@ -242,6 +272,9 @@ class RewardTerms:
     diversity: Tensor
     planners_used: Tensor
     total: Tensor
+    held: Tensor
+    ego_penalty: Tensor
+    ego_total: Tensor
 
     def validate(self) -> RewardTerms:
         """Checks every shape against ``collision`` and ``rc``; raises ``ValueError``."""
@@ -251,9 +284,9 @@ class RewardTerms:
         shapes = {(N, A, R): ("collision", "ttc", "valid"),
                   (N, nc): ("min_ttc", "controlled", "planner", "vehicle"),
                   (N, nc, T): ("rc", "ttc_penalty", "no_progress", "deviation", "prog_loss",
-                               "vehicle_step", "step_valid", "route_valid"),
+                               "vehicle_step", "step_valid", "route_valid", "held"),
                   (N,): ("steps_without_collision", "global_", "vehicle_total", "diversity",
-                         "planners_used", "total"),
+                         "planners_used", "total", "ego_penalty", "ego_total"),
                   (N, nc, len(DESCRIPTOR_NAMES)): ("descriptor", "descriptor_valid")}
         for shape, names in shapes.items():
             for name in names:
@@ -289,6 +322,9 @@ class RewardTerms:
             "rollout/steps_without_collision": self.steps_without_collision.to(f).mean(),
             "rollout/min_ttc": (self.min_ttc.clamp(max=3.0) * ctrl).sum() / n_ctrl,
             "rollout/planners_used": self.planners_used.to(f).mean(),
+            "reward/ego_total": self.ego_total.mean(),
+            "reward/ego_penalty": self.ego_penalty.mean(),
+            "rollout/held": (self.held & self.route_valid).to(f).sum() / n_step,
         }
         dv = self.descriptor_valid.to(f)
         for k, name in enumerate(DESCRIPTOR_NAMES):
@@ -400,6 +436,58 @@ class VehicleSteps:
     reward: Tensor
     step_valid: Tensor
     route_valid: Tensor
+    held: Tensor
+
+
+def held_steps(inputs: RewardInputs, cfg: RewardConfig) -> Tensor:
+    """(N, Nc, T) bool: at frame d - 1 a reason to wait lies within the controlled agent's
+    stopping distance ``v^2 / (2 wait_decel) + wait_margin`` ahead: another valid agent on its
+    path (lateral offset below half the two widths + 0.5 m, ahead by more than half the two
+    lengths and less than that plus the stopping distance), or the stop line of a lane whose
+    light is red or yellow, or of a stop-sign lane (the end of the lane's last segment, the
+    agent heading along it and within its half width + 0.5 m across)."""
+    nc = inputs.num_controlled
+    st = inputs.states[..., :-1, :]  # (N, A, T, 5): frames d - 1
+    valid = inputs.valid[..., :-1]
+    me = st[:, :nc]  # (N, Nc, T, 5)
+    v = me[..., 3].clamp(min=0.0)
+    reach = v * v / (2 * cfg.wait_decel) + cfg.wait_margin  # (N, Nc, T)
+    c, s_ = torch.cos(me[..., 2]), torch.sin(me[..., 2])
+    size = inputs.size.to(st.dtype)
+    # leaders: every agent j in every controlled agent i's frame (N, Nc, A, T)
+    rel = st[:, None, :, :, :2] - me[:, :, None, :, :2]
+    lon = rel[..., 0] * c[:, :, None] + rel[..., 1] * s_[:, :, None]
+    lat = rel[..., 1] * c[:, :, None] - rel[..., 0] * s_[:, :, None]
+    half_l = (size[:, :nc, None, 0] + size[:, None, :, 0])[..., None] / 2
+    half_w = (size[:, :nc, None, 1] + size[:, None, :, 1])[..., None] / 2
+    A = st.shape[1]
+    other = ~torch.eye(nc, A, dtype=torch.bool, device=st.device)[None, :, :, None]
+    lead = (valid[:, None] & other & (lat.abs() < half_w + 0.5) & (lon > half_l)
+            & (lon < half_l + reach[:, :, None])).any(2)
+    # stop lines ahead: red / yellow lights and stop signs (N, M) per frame
+    from maple.scene.types import LightState
+
+    ends = desc.lane_ends(inputs.map_points, inputs.map_mask, inputs.map_lane_id,
+                          joint_tol=cfg.joint_tol)
+    light = inputs.map_light[..., :-1]  # (N, M, T)
+    stop = (light == int(LightState.RED)) | (light == int(LightState.YELLOW))
+    if inputs.map_stop_sign is not None:
+        stop = stop | inputs.map_stop_sign[..., None]
+    stop = stop & ends.is_last[..., None]  # (N, M, T)
+    end = inputs.map_points[..., -1, :]  # (N, M, 2)
+    dirn = inputs.map_points[..., -1, :] - inputs.map_points[..., -2, :]
+    dirn = dirn / dirn.norm(dim=-1, keepdim=True).clamp(min=1e-6)
+    hl, hr = desc.half_widths(inputs.map_points, inputs.map_left, inputs.map_right,
+                              inputs.map_has_bounds, no_bounds=cfg.no_bounds_half_width)
+    half = torch.maximum(hl[..., -1], hr[..., -1])  # (N, M)
+    d = end[:, None, None] - me[..., None, :2]  # (N, Nc, T, M, 2)
+    ahead = (d * dirn[:, None, None]).sum(-1) - size[:, :nc, None, None, 0] / 2
+    across = (d[..., 0] * dirn[:, None, None, :, 1] - d[..., 1] * dirn[:, None, None, :, 0])
+    aligned = (c[..., None] * dirn[:, None, None, :, 0]
+               + s_[..., None] * dirn[:, None, None, :, 1]) > 0.5
+    line = (stop.transpose(1, 2)[:, None] & aligned & (across.abs() < half[:, None, None] + 0.5)
+            & (ahead > -0.5) & (ahead < reach[..., None])).any(-1)
+    return (lead | line) & valid[:, :nc]
 
 
 def vehicle_steps(inputs: RewardInputs, ttc: Tensor, cfg: RewardConfig) -> VehicleSteps:
@@ -410,7 +498,9 @@ def vehicle_steps(inputs: RewardInputs, ttc: Tensor, cfg: RewardConfig) -> Vehic
 
     - ``rc`` = (s_d - s_{d-1}) / rc_norm (negative when moving backwards along the route);
     - ``ttc_penalty`` phi = max(0, ttc_max - TTC_d) (0 for TTC ``inf``);
-    - ``no_progress`` = 1 if s_d - s_{d-1} < min_progress while L - s_{d-1} > route_end_margin;
+    - ``no_progress`` = 1 if s_d - s_{d-1} < min_progress while L - s_{d-1} > route_end_margin
+      (and, with ``excuse_waiting``, no leader or stop line is within stopping distance:
+      :func:`held_steps`);
     - ``deviation`` = clip((|e_d| - dev_free) / dev_scale, 0, 1);
     - ``prog_loss`` L_prog = no_progress_cost * no_progress + deviation_cost * deviation;
     - ``reward`` = rc_weight * rc - ttc_weight * phi - prog_weight * L_prog.
@@ -432,12 +522,14 @@ def vehicle_steps(inputs: RewardInputs, ttc: Tensor, cfg: RewardConfig) -> Vehic
     phi = (cfg.ttc_max - ttc[:, :nc, 1:]).clamp(min=0.0)
     phi = torch.where(step_valid, phi, zero)
     wants_move = (length - proj.arc_length[..., :-1]) > cfg.route_end_margin
+    held = held_steps(inputs, cfg) if cfg.excuse_waiting else torch.zeros_like(route_valid)
+    wants_move = wants_move & ~held
     no_progress = (route_valid & wants_move & (inc < cfg.min_progress)).to(zero.dtype)
     dev = ((proj.lateral[..., 1:].abs() - cfg.dev_free) / cfg.dev_scale).clamp(0.0, 1.0)
     dev = torch.where(route_valid, dev, zero)
     prog = cfg.no_progress_cost * no_progress + cfg.deviation_cost * dev
     reward = cfg.rc_weight * rc - cfg.ttc_weight * phi - cfg.prog_weight * prog
-    return VehicleSteps(rc, phi, no_progress, dev, prog, reward, step_valid, route_valid)
+    return VehicleSteps(rc, phi, no_progress, dev, prog, reward, step_valid, route_valid, held)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -571,6 +663,39 @@ def total_return(global_: Tensor, diversity: Tensor, vehicle: Tensor,
             + cfg.w_vehicle * bracket), bracket
 
 
+def ego_penalty(inputs: RewardInputs, collision: Tensor, cfg: RewardConfig) -> Tensor:
+    """(N,) what the ego's rollout costs for Bench2Drive's priced events (frames 1..T):
+    ``ego_collision_cost`` once when it collides, ``red_light_cost`` per red-light crossing
+    (:func:`maple.descriptors.red_light_crossings`), ``stop_sign_cost`` per stop-sign line
+    crossed without having come below ``stopped_speed`` in the frames before the crossing."""
+    f = inputs.states.dtype
+    out = cfg.ego_collision_cost * collision[:, 0, 1:].any(-1).to(f)
+    if cfg.red_light_cost == 0 and (cfg.stop_sign_cost == 0 or inputs.map_stop_sign is None):
+        return out
+    ego = inputs.states[:, :1]  # (N, 1, R, 5)
+    valid = inputs.valid[:, :1]
+    ends = desc.lane_ends(inputs.map_points, inputs.map_mask, inputs.map_lane_id,
+                          joint_tol=cfg.joint_tol)
+    hl, hr = desc.half_widths(inputs.map_points, inputs.map_left, inputs.map_right,
+                              inputs.map_has_bounds, no_bounds=cfg.no_bounds_half_width)
+    if cfg.red_light_cost:
+        ran, _ = desc.red_light_crossings(ego[..., :2], valid, inputs.map_points,
+                                          inputs.map_light, ends, hl, hr)
+        out = out + cfg.red_light_cost * ran[:, 0].sum(-1).to(f)
+    if cfg.stop_sign_cost and inputs.map_stop_sign is not None:
+        from maple.scene.types import LightState
+
+        sign = torch.where(inputs.map_stop_sign[..., None],
+                           torch.full_like(inputs.map_light, int(LightState.RED)),
+                           torch.zeros_like(inputs.map_light))
+        cross, _ = desc.red_light_crossings(ego[..., :2], valid, inputs.map_points, sign, ends,
+                                            hl, hr)  # (N, 1, T): crossing a stop-sign line
+        slow = ego[:, 0, :, 3] < cfg.stopped_speed  # (N, R)
+        stopped_before = torch.cummax(slow.to(torch.int64), -1).values[:, :-1].bool()  # (N, T)
+        out = out + cfg.stop_sign_cost * (cross[:, 0] & ~stopped_before).sum(-1).to(f)
+    return out
+
+
 def compute_rewards(inputs: RewardInputs, cfg: RewardConfig = RewardConfig()) -> RewardTerms:
     """Every reward term of a batch of rollouts (see :class:`RewardTerms`)."""
     nc = inputs.num_controlled
@@ -581,6 +706,9 @@ def compute_rewards(inputs: RewardInputs, cfg: RewardConfig = RewardConfig()) ->
                                    dtype=states.dtype)
     veh = vehicle_steps(inputs, ttc, cfg)
     vehicle = veh.reward.sum(-1)  # (N, Nc)
+    penalty = ego_penalty(inputs, collision, cfg)
+    vehicle = torch.cat([vehicle[:, :1] - penalty[:, None], vehicle[:, 1:]], 1)
+    held = veh.held
     controlled = valid[:, :nc].any(-1)
     descriptor, descriptor_valid = behavior_descriptor(inputs, ttc, cfg)
     diversity, used = diversity_reward(descriptor, descriptor_valid, inputs.planner, controlled,
@@ -593,13 +721,15 @@ def compute_rewards(inputs: RewardInputs, cfg: RewardConfig = RewardConfig()) ->
         vehicle_step=veh.reward, step_valid=veh.step_valid, route_valid=veh.route_valid,
         vehicle=vehicle, steps_without_collision=steps, global_=global_, vehicle_total=bracket,
         descriptor=descriptor, descriptor_valid=descriptor_valid, diversity=diversity,
-        planners_used=used, total=total,
+        planners_used=used, total=total, held=held, ego_penalty=penalty,
+        ego_total=cfg.w_global * global_ + cfg.w_vehicle * cfg.w_ego * vehicle[:, 0],
     )
 
 
 __all__ = [
     "DESCRIPTOR_NAMES", "RewardConfig", "RewardInputs", "RewardTerms", "VehicleSteps",
     "agent_collisions", "agent_contacts", "agent_ttc", "behavior_descriptor", "collision_pairs",
-    "compute_rewards", "diversity_reward", "global_reward", "horizon_min",
+    "compute_rewards", "diversity_reward", "ego_penalty", "global_reward", "held_steps",
+    "horizon_min",
     "steps_without_collision", "total_return", "vehicle_steps",
 ]

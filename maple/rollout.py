@@ -32,6 +32,7 @@ import torch
 from torch import Tensor
 
 from maple.data.dataset import Batch
+from maple.model.anchor import route_anchor, route_profile
 from maple.model.encoder import dyn_from_states
 from maple.model.planner import default_planner
 from maple.rewards import (
@@ -84,7 +85,8 @@ class RolloutTrace:
     that count (0..T-1); its parts: ``logp_latent`` (N, R) the planner latents (prior
     log-density of the drawn latents, summed over controlled agents), ``logp_mode`` (N, R) the
     ego mode, ``logp_planner`` (N,) the planner choices (added to frame 0 of ``logp``);
-    ``latents`` (N, Nc, R, L) the planner latents decoded (the sampled actions).
+    ``latents`` (N, Nc, R, L) the planner latents decoded (the sampled actions); ``logp_ego``
+    (N, R) the ego's share of ``logp_latent`` (None in traces made elsewhere).
     Safety: ``collision`` (N, A, R) bool (box overlaps another valid box at that frame),
     ``ttc`` (N, A, R) seconds (min over the others; inf if none within 3 s).
     ``rewards``: the :class:`maple.rewards.RewardTerms` of the rollout (None when not
@@ -136,6 +138,7 @@ class RolloutTrace:
     ttc: Tensor
     rewards: object | None = None
     aux: dict = field(default_factory=dict)
+    logp_ego: Tensor | None = None
 
     @property
     def num_rollouts(self) -> int:
@@ -318,6 +321,8 @@ class FrameSetup:
     step_s: Tensor | float
     generator: torch.Generator | None
     prior_plans: bool = False  # teacher: also decode the prior means (plans_prior)
+    ego_route: object | None = None  # maple.model.anchor.RouteProfile: the ego's route anchor
+    wp_times: Tensor | None = None  # (N, W) seconds of the waypoints after their frame
 
 
 def decode_frame(model, fs: FrameSetup, z: Tensor, states: Tensor, commands: Tensor,
@@ -344,6 +349,13 @@ def decode_frame(model, fs: FrameSetup, z: Tensor, states: Tensor, commands: Ten
     pose = states[..., :3]
     cs = heading(pose)  # (N, A, 1) each
     base = states[..., 3, None, None] * fs.wp  # (N, A, W, 2) constant velocity, own frame
+    plan_base = base[:, :Nc]
+    if fs.ego_route is not None:  # the ego's plan is a residual to its route anchor
+        anchor = route_anchor(fs.ego_route, pose[:, 0], states[:, 0, 3], fs.wp_times,
+                              accel=cfg.anchor_accel, decel=cfg.anchor_decel,
+                              lateral_s=cfg.anchor_lateral_s).to(base.dtype)
+        ego_base = to_local(anchor, pose[:, 0], (cs[0][:, 0], cs[1][:, 0]))
+        plan_base = torch.cat([ego_base[:, None], base[:, 1:Nc]], 1)
     dyn, ms, ts = model.state_head(z, fs.map_tokens, fs.map_mask, keys=fs.map_keys)
     # the ego's mode: its navigation command's, or the scorer's where asked
     mlog = model.mode_scorer(z[:, 0])  # (N, K)
@@ -364,7 +376,7 @@ def decode_frame(model, fs: FrameSetup, z: Tensor, states: Tensor, commands: Ten
     csc = (cs[0][:, :Nc], cs[1][:, :Nc])
     tgt = None if future is None else to_local(future, pose[:, :Nc], csc)
     po = pool(z[:, :Nc], fs.rows, tgt, future_valid, _LATENT[fs.policy], fs.generator,
-              cfg.pos_scale, z_given=latents, sample=fs.sample_posterior, base=base[:, :Nc],
+              cfg.pos_scale, z_given=latents, sample=fs.sample_posterior, base=plan_base,
               need_logp=fs.policy == "sample", gru=fs.gru, ego_mode=mode)
     # every decoded trajectory (the ego's modes, then the reactive plans) to the ego frame
     slot = fs.rows.slot_of_row
@@ -379,15 +391,16 @@ def decode_frame(model, fs: FrameSetup, z: Tensor, states: Tensor, commands: Ten
     plans_prior = None
     if fs.prior_plans and latents is None:  # what inference drives: the prior means decoded
         pp = pool(z[:, :Nc], fs.rows, None, None, "prior_mean", None, cfg.pos_scale,
-                  base=base[:, :Nc], gru=fs.gru, ego_mode=mode)
+                  base=plan_base, gru=fs.gru, ego_mode=mode)
         wpp = from_local(pp.rows_traj, pose[:, slot], (cs[0][:, slot], cs[1][:, slot]))
         ego_pp = wpp[:, :E] if E == 1 else wpp[:, :E].gather(
             1, mode[:, None, None, None].expand(-1, 1, *wpp.shape[2:]))
         plans_prior = torch.cat([ego_pp, wpp[:, E:]], 1)
     if fs.policy == "sample":
-        logp = po.logp_z[:, 0] + (po.logp_z[:, 1:] * fs.mask[:, 1:Nc]).sum(-1)
+        logp_ego = po.logp_z[:, 0]
+        logp = logp_ego + (po.logp_z[:, 1:] * fs.mask[:, 1:Nc]).sum(-1)
     else:
-        logp = torch.zeros_like(logp_mode)
+        logp = logp_ego = torch.zeros_like(logp_mode)
     # motion head (every slot; followed by the background agents)
     mot_local, mot_logits = model.motion_head(z)  # (N, A, Km, W, 2), (N, A, Km)
     Km, W = mot_local.shape[2:4]
@@ -399,7 +412,7 @@ def decode_frame(model, fs: FrameSetup, z: Tensor, states: Tensor, commands: Ten
         "ego_mode": mode, "mode_logits": mlog, "mu_p": po.mu_p, "ls_p": po.logsig_p,
         "mu_q": po.mu_q, "ls_q": po.logsig_q, "latents": po.z, "motion": mot,
         "motion_logits": mot_logits, "motion_mode": mot_mode, "logp": logp,
-        "logp_mode": logp_mode, "plans_prior": plans_prior,
+        "logp_mode": logp_mode, "logp_ego": logp_ego, "plans_prior": plans_prior,
     }
     if not advance_next:  # the last frame: nothing follows it
         return out
@@ -541,7 +554,8 @@ def rollout(
         gru=model.planner_pool.gru_weights(), map_tokens=map_tokens,
         map_keys=model.state_head.map_keys(map_tokens), map_mask=map_mask, mask=mask,
         static=static, wp=wp, u=_uniform(stride / wstride), step_s=_uniform(step_s),
-        generator=generator, prior_plans=prior_plans and policy == "teacher")
+        generator=generator, prior_plans=prior_plans and policy == "teacher",
+        ego_route=ego_route_profile(model, batch, G), wp_times=wp_t)
     transition, decode = model.transition, decode_frame
     if compiled:
         from maple.compile import compiled_frame
@@ -588,6 +602,7 @@ def rollout(
         if last:
             out["logp"] = torch.zeros_like(out["logp"])
             out["logp_mode"] = torch.zeros_like(out["logp_mode"])
+            out["logp_ego"] = torch.zeros_like(out["logp_ego"])
         for k, v in out.items():
             if v is not None and not k.startswith("next_"):
                 rec.setdefault(k, []).append(v)
@@ -622,7 +637,8 @@ def rollout(
         motion=st("motion", 2), motion_logits=st("motion_logits", 2),
         motion_mode=st("motion_mode", 2), logp=logp_all, step_mask=step_mask,
         logp_latent=logp_latent, logp_mode=logp_mode, logp_planner=logp_planner,
-        latents=st("latents", 2), collision=empty, ttc=empty, aux=aux_out)
+        latents=st("latents", 2), collision=empty, ttc=empty, aux=aux_out,
+        logp_ego=st("logp_ego"))
     if rewards and T > 0:  # the reward terms hold the collisions and TTC: computed once
         trace.rewards = trace_rewards(trace, batch, reward_config)
         trace.collision, trace.ttc = trace.rewards.collision, trace.rewards.ttc
@@ -649,8 +665,25 @@ def trace_rewards(trace: RolloutTrace, batch: Batch, cfg: RewardConfig | None = 
             map_points=rep(batch.map_points), map_left=rep(batch.map_left),
             map_right=rep(batch.map_right), map_has_bounds=rep(batch.map_has_bounds),
             map_mask=rep(batch.map_mask), map_lane_id=rep(batch.map_lane_id),
-            map_light=rep(batch.map_light)[:, :, : trace.horizon + 1], dt=trace.dt)
+            map_light=rep(batch.map_light)[:, :, : trace.horizon + 1], dt=trace.dt,
+            map_stop_sign=rep(batch.map_stop_sign))
         return compute_rewards(inp, cfg or RewardConfig())
+
+
+def ego_route_profile(model, batch: Batch, group_size: int = 1):
+    """The ego's route anchor of a batch (:func:`maple.model.anchor.route_profile` of its
+    input route and speed limits, repeated over the group), or None when the model anchors
+    the ego on constant velocity (``ModelConfig.ego_anchor = "cv"``)."""
+    cfg = model.cfg
+    if getattr(cfg, "ego_anchor", "cv") != "route":
+        return None
+    prof = route_profile(batch.ref_route[:, 0], batch.route_speed_limit,
+                         lateral_accel=cfg.anchor_lateral_accel, decel=cfg.anchor_decel)
+    if group_size == 1:
+        return prof
+    rep = lambda t: t.repeat_interleave(group_size, dim=0)  # noqa: E731
+    return type(prof)(rep(prof.points), rep(prof.cum), rep(prof.tangent), rep(prof.normal),
+                      rep(prof.v_safe))
 
 
 def model_default_planner(batch: Batch, num_planners: int) -> Tensor:

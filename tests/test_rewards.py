@@ -101,7 +101,8 @@ def cat(items: list[RewardInputs]) -> RewardInputs:
     out = {}
     for f in dataclasses.fields(RewardInputs):
         vals = [getattr(x, f.name) for x in items]
-        out[f.name] = vals[0] if f.name == "num_controlled" else torch.cat(vals)
+        out[f.name] = (vals[0] if f.name == "num_controlled" or vals[0] is None
+                       else torch.cat(vals))
     return RewardInputs(**out).validate()
 
 
@@ -386,3 +387,61 @@ def test_contacts_in_one_pass_equal_collisions_and_ttc():
     assert torch.equal(hit, agent_collisions(states, valid, size))
     assert torch.equal(ttc, agent_ttc(states, valid, size, horizon=3.0, step=0.1))
     assert hit.any() and torch.isfinite(ttc).any() and (ttc > 0).any()
+
+
+# ------------------------------------------------------------------------------------------
+# What the driving score prices: collision > wait, excused waits, red lights, stop signs
+
+PAPER = RewardConfig(ego_collision_cost=0.0, red_light_cost=0.0, stop_sign_cost=0.0,
+                     excuse_waiting=False)
+
+
+def test_a_collision_costs_more_than_any_wait():
+    """A hand-built pair of rollouts: the ego waits T steps on a free road (no progress at
+    every step) or drives on at 10 m/s into a parked car. The driving score prices the crash
+    (x 0.6) and not the wait; so does the ego's reward, but not the paper's form."""
+    wait = build({0: still(0.0, 0.0), **FAR})
+    crash = collision_scene()
+    both = cat([wait, crash])
+    new = compute_rewards(both)
+    assert new.no_progress[0, 0].tolist() == [1.0] * T  # the wait is not excused
+    assert new.ego_penalty.tolist() == [0.0, 20.0]
+    assert new.ego_total[0] > new.ego_total[1]
+    assert new.vehicle[0, 0] > new.vehicle[1, 0]
+    old = compute_rewards(both, PAPER)
+    assert old.ego_total[0] < old.ego_total[1]  # the paper's weights prefer the crash
+
+
+def test_waiting_behind_a_leader_or_at_a_red_light_is_not_penalised():
+    behind = build({0: still(0.0, 0.0), 1: still(9.0, 0.0)})  # a stopped car 9 m ahead
+    terms = compute_rewards(behind)
+    assert terms.held[0, 0].all() and terms.no_progress[0, 0].tolist() == [0.0] * T
+    assert terms.no_progress[0, 1].tolist() == [1.0] * T  # nothing ahead of the car
+    assert compute_rewards(behind, PAPER).no_progress[0, 0].tolist() == [1.0] * T
+    far = build({0: still(0.0, 0.0), 1: still(40.0, 0.0)})  # beyond stopping distance
+    assert compute_rewards(far).no_progress[0, 0].tolist() == [1.0] * T
+    # standing 4 m before a red light's stop line (lane 0 ends at x = 0)
+    lanes = [lane(0, 0.0, -40.0, 0.0, piece=20.0), lane(1, 0.0, 0.0, 40.0)]
+    for state, held in ((LightState.RED, True), (LightState.GREEN, False)):
+        inp = build({0: still(-6.0, 0.0), **FAR}, lanes=lanes,
+                    lights={0: [int(state)] * R, 1: [0] * R})
+        t = compute_rewards(inp)
+        assert bool(t.held[0, 0].all()) is held
+        assert t.no_progress[0, 0].tolist() == ([0.0] if held else [1.0]) * T
+
+
+def test_red_light_and_stop_sign_costs():
+    red = compute_rewards(red_light_scene(LightState.RED))
+    assert red.ego_penalty.tolist() == [10.0]
+    assert compute_rewards(red_light_scene(LightState.GREEN)).ego_penalty.tolist() == [0.0]
+    # the same drive over a stop-sign line: 5 when it never stopped, 0 after a stop
+    base = red_light_scene(LightState.GREEN)
+    sign = torch.zeros_like(base.map_mask)
+    sign[0, :2] = True  # lane 0's two pieces end at a stop sign (the last one counts)
+    inp = dataclasses.replace(base, map_stop_sign=sign).validate()
+    assert compute_rewards(inp).ego_penalty.tolist() == [5.0]
+    xs = [-25.0, -15.0, -5.0, -5.0, 8.0]  # stands at x = -5 (frames 2-3), then crosses
+    stopped = dataclasses.replace(inp, states=inp.states.clone())
+    stopped.states[0, 0, :, 0] = torch.tensor(xs)
+    stopped.states[0, 0, :, 3] = torch.tensor([10.0, 10.0, 0.0, 0.0, 10.0])
+    assert compute_rewards(stopped).ego_penalty.tolist() == [0.0]

@@ -267,7 +267,8 @@ _PER_ROW = ("dt", "waypoint_dt", "origin", "yaw", "types", "size", "agent_mask",
             "states", "valid", "dyn_pred", "ms_logits", "ts_logits", "planner", "plans",
             "ego_modes", "ego_mode", "mode_logits", "selector_logits", "mu_p", "logsig_p",
             "mu_q", "logsig_q", "motion", "motion_logits", "motion_mode", "logp", "step_mask",
-            "logp_latent", "logp_mode", "logp_planner", "latents", "collision", "ttc")
+            "logp_latent", "logp_mode", "logp_planner", "latents", "collision", "ttc",
+            "logp_ego")
 
 
 def member(trace: RolloutTrace, g: int) -> RolloutTrace:

@@ -98,6 +98,11 @@ class SampleConfig:
     """Raster height and width in pixels (square)."""
     raster_resolution: float = 0.5
     """Metres per pixel."""
+    raster_history_frame: Literal["own", "current"] = "own"
+    """Raster history frames drawn each in ``"own"`` ego frame (a camera on the ego: the map
+    moves by the ego's own motion, which tells its past speed) or all in the ``"current"``
+    frame's (the map and the ego's box still, the other agents where they were: nothing of the
+    ego's past; pairs with ``ModelConfig.ego_history = "current"``)."""
     raster_ego_row_fraction: float = 0.75
     """Ego origin row as a fraction of the height from the top (0.75: a quarter from the bottom)."""
     noise_position: float = 0.0
@@ -125,6 +130,7 @@ class SampleConfig:
             "raster_ego_row_fraction": 0.0 <= self.raster_ego_row_fraction <= 1.0,
             "rates_hz": len(self.rates_hz) >= 1,
             "route_source": self.route_source in ("lanes", "driven"),
+            "raster_history_frame": self.raster_history_frame in ("own", "current"),
         }
         for name, ok in checks.items():
             if not ok:

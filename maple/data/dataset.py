@@ -46,7 +46,8 @@ class Batch:
     (B, A, H), ``rollout_valid`` (B, A, R), ``future_valid`` (B, A, R, W); ``dyn`` (B, A, R, 6);
     ``ms``, ``ts`` (B, A, R) int64 (-100 where invalid, MS none = M); ``perceived`` (B, A, 6);
     ``route`` (B, Q, 2); ``ref_route`` (B, 1 + N_R, Q, 2); ``map_points`` (B, M, P, 2);
-    ``map_light`` (B, M, R); ``raster`` (B, H, C, n, n) uint8 (None without rasters);
+    ``map_light`` (B, M, R); ``map_speed_limit`` (B, M) and ``route_speed_limit`` (B, Q) m/s;
+    ``raster`` (B, H, C, n, n) uint8 (None without rasters);
     ``det_boxes`` (B, H, D, 6). Per-sample scalars (``t``, ``stride``, ``waypoint_stride`` int64,
     ``yaw`` float64) are (B,); ``origin`` (B, 2) float64; strings are lists of length B and
     ``agent_ids`` a (B, A) list of lists. Floats are float32 unless noted, masks bool, indices
@@ -98,6 +99,8 @@ class Batch:
     map_lane_id: torch.Tensor
     map_type: torch.Tensor
     map_light: torch.Tensor
+    map_speed_limit: torch.Tensor
+    route_speed_limit: torch.Tensor
     edge_points: torch.Tensor
     edge_mask: torch.Tensor
     raster: torch.Tensor | None = None
@@ -219,10 +222,13 @@ class SceneWindowDataset(Dataset):
     single file, read with :func:`maple.scene.io.load_scene`; a bad file raises
     :class:`SceneFormatError` naming it). ``window_step``: keep every n-th valid t per scene.
     ``random_rate``: draw each item's stride among ``config.rates_hz`` (module docstring).
+    ``extra``: ``(scene, window starts)`` pairs whose windows are added as they are (e.g. the
+    recovery windows of :mod:`maple.data.recovery`), after every window of ``scenes``.
     """
 
     def __init__(self, scenes: Sequence[Scene] | str | Path, config: SampleConfig | None = None,
-                 *, window_step: int = 1, random_rate: bool = False, seed: int = 0) -> None:
+                 *, window_step: int = 1, random_rate: bool = False, seed: int = 0,
+                 extra: Sequence[tuple[Scene, Sequence[int]]] = ()) -> None:
         self.config = config or SampleConfig()
         if window_step < 1:
             raise MapleInputError(f"window_step must be >= 1, got {window_step}",
@@ -244,6 +250,13 @@ class SceneWindowDataset(Dataset):
         self.items: list[tuple[int, int]] = []
         for i, sc in enumerate(self.scenes):
             self.items += [(i, t) for t in valid_windows(sc, self.config)[::window_step]]
+        self.num_extra = 0
+        for sc, starts in extra:
+            self.scenes.append(sc)
+            fit = set(valid_windows(sc, self.config))
+            add = [(len(self.scenes) - 1, int(t)) for t in starts if int(t) in fit]
+            self.items += add
+            self.num_extra += len(add)
         if not self.items:
             before, after = self.config.span()
             raise MapleInputError(

@@ -52,7 +52,8 @@ class MapIndex:
     Shapes: Ns segments of P points; Nl lanes; Ne edge pieces; L traffic lights; S scene steps.
     ``seg_points``/``seg_left``/``seg_right`` (Ns, P, 2); ``seg_lane`` (Ns,) lane position in
     ``map.lanes``; ``seg_lane_id``, ``seg_type``, ``seg_intersection``, ``seg_has_bounds``,
-    ``seg_light`` (light position or -1), ``seg_stop_sign`` (Ns,); ``lane_seg_start``,
+    ``seg_light`` (light position or -1), ``seg_stop_sign``, ``seg_speed_limit`` (m/s) (Ns,);
+    ``lane_seg_start``,
     ``lane_num_segs``, ``lane_length``, ``lane_light``, ``lane_light_s``, ``lane_sign_s`` (Nl,)
     (arc positions of the stop points; NaN where none); ``light_states`` (L, S) LightState;
     ``edge_points`` (Ne, P, 2).
@@ -68,6 +69,7 @@ class MapIndex:
     seg_intersection: np.ndarray
     seg_light: np.ndarray
     seg_stop_sign: np.ndarray
+    seg_speed_limit: np.ndarray
     lane_seg_start: np.ndarray
     lane_num_segs: np.ndarray
     lane_length: np.ndarray
@@ -153,6 +155,7 @@ class MapIndex:
             seg_intersection=np.asarray([m.lanes[i].is_intersection for i in seg_lane], bool),
             seg_light=lane_light[seg_lane_arr] if Nl else np.zeros(0, np.int64),
             seg_stop_sign=~np.isnan(lane_sign_s[seg_lane_arr]) if Nl else np.zeros(0, bool),
+            seg_speed_limit=np.asarray([m.lanes[i].speed_limit for i in seg_lane], np.float64),
             lane_seg_start=np.asarray(seg_start, np.int64),
             lane_num_segs=np.asarray(seg_count, np.int64),
             lane_length=np.asarray(lengths, np.float64),

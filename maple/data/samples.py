@@ -11,8 +11,9 @@ Everything is in the **ego frame at t**: origin at the ego's position at step t,
 heading, +y to its left, yaw relative to the ego's yaw (wrapped to (-pi, pi]); speeds and
 accelerations are unchanged. ``origin`` and ``yaw`` (the window's world pose) map back:
 ``world = origin + R(yaw) @ p``. The only exception are the BEV rasters and detection targets,
-which are drawn in each history frame's own ego frame (see :mod:`maple.data.raster`);
-``history_poses`` gives those frames' poses in the ego frame at t.
+which are drawn in each history frame's own ego frame (see :mod:`maple.data.raster`; with
+``SampleConfig.raster_history_frame = "current"`` all in the frame at t); ``history_poses``
+gives the ego's poses at the history frames in the ego frame at t.
 
 Agent slots (axis A = 1 + N_R + N_B): slot 0 is the ego; slots ``1..N_R`` the reactive agents;
 the rest background. Candidates are agents valid at step t (an agent that appears only after t is
@@ -37,7 +38,14 @@ from maple.data.raster import StaticRaster, render
 from maple.data.route import input_route
 from maple.data.tokens import IGNORE_INDEX, dyn_tokens, state_tokens
 from maple.errors import MapleInputError
-from maple.geometry.planar import arc_length, interp_polyline, project, to_frame, wrap_angle
+from maple.geometry.planar import (
+    arc_length,
+    interp_polyline,
+    points_dist,
+    project,
+    to_frame,
+    wrap_angle,
+)
 from maple.scene.types import Role, Scene, TrafficStatus
 
 
@@ -71,7 +79,10 @@ class Sample:
     ``map_has_bounds``, ``map_intersection``, ``map_stop_sign``, ``map_in_raster`` (M,) bool;
     ``map_lane_id`` (M,) int64 (-1 = padding), ``map_type`` (M,) int64 :class:`LaneType`;
     ``map_light`` (M, R) int64 :class:`LightState` of the lane's light per rollout frame (0 =
-    none/unknown); ``edge_points`` (E, P, 2), ``edge_mask`` (E,). Map-head targets are the
+    none/unknown); ``map_speed_limit`` (M,) float32 the lane's speed limit (m/s, 0 for
+    padding); ``route_speed_limit`` (Q,) float32 the speed limit at each point of ``route``
+    (m/s, of the nearest route lane); ``edge_points`` (E, P, 2), ``edge_mask`` (E,). Map-head
+    targets are the
     tokens with ``map_in_raster`` (a point inside the current frame's raster window).
     Raster (None when ``render_raster`` is off): ``raster`` (H, C, n, n) uint8;
     ``det_boxes`` (H, D, 6) float32 [x, y, yaw, length, width, speed] in each frame's ego frame;
@@ -123,6 +134,8 @@ class Sample:
     map_lane_id: np.ndarray
     map_type: np.ndarray
     map_light: np.ndarray
+    map_speed_limit: np.ndarray
+    route_speed_limit: np.ndarray
     edge_points: np.ndarray
     edge_mask: np.ndarray
     raster: np.ndarray | None = None
@@ -160,6 +173,7 @@ class Sample:
             "map_right": (M, P, 2), "map_mask": (M,), "map_has_bounds": (M,),
             "map_intersection": (M,), "map_stop_sign": (M,), "map_in_raster": (M,),
             "map_lane_id": (M,), "map_type": (M,), "map_light": (M, R),
+            "map_speed_limit": (M,), "route_speed_limit": (Q,),
             "edge_mask": (self.edge_points.shape[0],), "origin": (2,),
         }
         for name, shape in shapes.items():
@@ -212,6 +226,7 @@ _KINDS = {
     "future": "f", "future_valid": "b", "dyn": "f", "ms": "i", "ts": "i", "perceived": "f",
     "commands": "i", "route": "f", "ref_route": "f", "ref_route_mask": "b", "map_points": "f",
     "map_mask": "b", "map_light": "i", "map_lane_id": "i", "map_type": "i", "edge_mask": "b",
+    "map_speed_limit": "f", "route_speed_limit": "f",
     "raster": "u", "det_boxes": "f", "det_types": "i", "det_slot": "i", "det_mask": "b",
 }
 
@@ -232,13 +247,14 @@ def _check(ok: bool, message: str) -> None:
 @dataclass
 class SceneCache:
     """What a scene's samples share: the map index, the static raster (None until a config
-    renders rasters), the ego route the model is given (:func:`input_route`) and its
-    cumulative arc length."""
+    renders rasters), the ego route the model is given (:func:`input_route`), its cumulative
+    arc length and the speed limit at each of its points (of the nearest route lane)."""
 
     index: MapIndex
     static: StaticRaster | None
     route_cum: np.ndarray  # cumulative arc length of route
     route: np.ndarray  # (K, 2) world frame: the model's ego route
+    route_limit: np.ndarray  # (K,) m/s
 
     @staticmethod
     def build(scene: Scene, config: SampleConfig, raster: bool | None = None) -> SceneCache:
@@ -248,7 +264,7 @@ class SceneCache:
         route = input_route(scene, config)
         return SceneCache(MapIndex.build(scene.map, config, scene.num_steps),
                           StaticRaster.build(scene, config, route) if want_raster else None,
-                          arc_length(route), route)
+                          arc_length(route), route, route_speed_limits(scene, route))
 
     def for_scene(self, scene: Scene) -> SceneCache:
         """This entry for another scene with the same map geometry, traffic-light placement
@@ -256,7 +272,20 @@ class SceneCache:
         input at each replan): the map index takes ``scene``'s light states, the rest is
         shared. Equal to building an entry for ``scene`` from scratch."""
         return SceneCache(self.index.with_lights(scene.map, scene.num_steps), self.static,
-                          self.route_cum, self.route)
+                          self.route_cum, self.route, self.route_limit)
+
+
+def route_speed_limits(scene: Scene, route: np.ndarray) -> np.ndarray:
+    """(K,) the speed limit (m/s) at each point of ``route`` (K, 2): that of the nearest of the
+    scene's route lanes (of any lane without route lanes; the lane default 13.9 m/s, 50 km/h,
+    where the map has none)."""
+    index = scene.map.lane_index()
+    lanes = [scene.map.lanes[index[i]] for i in scene.route_lanes if i in index] \
+        or list(scene.map.lanes)
+    if not lanes or len(route) == 0:
+        return np.full(len(route), 13.9)
+    dist = np.stack([points_dist(route, np.asarray(ln.centerline, float)) for ln in lanes])
+    return np.array([ln.speed_limit for ln in lanes], float)[dist.argmin(0)]
 
 
 _CACHE: dict[tuple, tuple[weakref.ref, SceneCache]] = {}
@@ -486,11 +515,15 @@ def make_sample(scene: Scene, t: int, config: SampleConfig,
     # routes: ego (scene route, from its projection) and reactive agents (own path)
     nc = config.num_controlled
     ref_route = np.zeros((nc, config.route_points, 2), np.float32)
+    route_limit = np.full(config.route_points, 13.9, np.float32)
     if len(cache.route) >= 2:
         start = project(origin, cache.route, cache.route_cum)[0]
         s_q = start + np.arange(config.route_points) * config.route_spacing
         ref_route[0] = _ego_frame(interp_polyline(cache.route, s_q, cache.route_cum), origin,
                                   yaw0)
+        kq = np.clip(np.searchsorted(cache.route_cum, s_q, side="right") - 1, 0,
+                     len(cache.route_limit) - 1)
+        route_limit = cache.route_limit[kq].astype(np.float32)
     else:
         path = _logged_routes(scene, np.array([ego]), t, t + after, config)[0]
         ref_route[0] = _ego_frame(path, origin, yaw0)
@@ -526,12 +559,16 @@ def make_sample(scene: Scene, t: int, config: SampleConfig,
         map_stop_sign=pad(index.seg_stop_sign[segs], False, bool),
         map_in_raster=in_r, map_lane_id=pad(index.seg_lane_id[segs], -1, np.int64),
         map_type=pad(index.seg_type[segs], 0, np.int64), map_light=pad(map_light, 0, np.int64),
+        map_speed_limit=pad(index.seg_speed_limit[segs], 0.0, np.float32),
+        route_speed_limit=route_limit,
         edge_points=edge_points, edge_mask=edge_mask,
     )
     if config.render_raster:
         slot_of_agent = np.full(ag.num_agents, -1, np.int64)
         slot_of_agent[slots[mask]] = np.flatnonzero(mask)
         poses = ag.states[ego, hist_steps, :3]
+        if config.raster_history_frame == "current":  # every frame in the frame at t
+            poses = np.repeat(ag.states[ego, t, None, :3], len(hist_steps), 0)
         out = render(scene, cache.static, hist_steps, poses, config, slot_of_agent)
         sample.raster = out["raster"]
         sample.det_boxes, sample.det_types = out["det_boxes"], out["det_types"]

@@ -65,6 +65,7 @@ class ModelConfig:
     accel_scale: float = 4.0
     """m/s^2 per unit of the accelerations fed to the network."""
     min_heading_step: float = 0.2
+    """Rollout: a decoded displacement shorter than this (metres) keeps the previous heading."""
     ego_history: Literal["full", "current"] = "full"
     """The ego's own past in its input token: ``"full"`` its history frames and current
     acceleration, like every agent's; ``"current"`` its current pose and speed only (the
@@ -74,11 +75,28 @@ class ModelConfig:
     """Privileged (off by default): embed each agent's ground-truth behaviour category in its
     token. An agent's intention is not observable; the paper's tokens carry type, state and
     history only. On, it is the input of the models trained before issue 11."""
+    speed_limit_input: bool = True
+    """Map and route tokens carry the lanes' speed limit (an HD-map attribute: WOMD,
+    CommonRoad and nuPlan maps have it; formats without it get the lane default, 13.9 m/s).
+    Off: the earlier input (no target speed reaches the model)."""
+    ego_anchor: Literal["route", "cv"] = "route"
+    """What the ego planner's plan is a residual to: ``"route"`` a route-following profile
+    (points along the input route at the lanes' allowed speed, reached from the current speed;
+    :mod:`maple.model.anchor`) or ``"cv"`` the constant-velocity line (the anchor of every
+    other agent). The paper states no anchor (README "Departures")."""
+    anchor_accel: float = 1.5
+    """Route anchor: acceleration (m/s^2) towards the allowed speed."""
+    anchor_decel: float = 2.0
+    """Route anchor: deceleration (m/s^2) towards a lower allowed speed (and the look-ahead
+    braking before curves and lower limits)."""
+    anchor_lateral_accel: float = 2.0
+    """Route anchor: the allowed speed in a curve is sqrt(this / curvature) (m/s^2)."""
+    anchor_lateral_s: float = 3.0
+    """Route anchor: seconds over which the ego's lateral offset from its route fades out."""
     light_input: bool = False
     """Privileged (off by default): the map tokens carry each lane's light state at the current
     frame, the very value the traffic-state head is trained to predict. Off, lights reach the
     model through the raster's light channels (perception), as in the paper."""
-    """Rollout: a decoded displacement shorter than this (metres) keeps the previous heading."""
 
     def __post_init__(self) -> None:
         checks = {
@@ -87,6 +105,11 @@ class ModelConfig:
             "n_heads": self.n_heads >= 1 and self.d_model % self.n_heads == 0,
             "num_planners": self.num_planners >= 1,
             "ego_history": self.ego_history in ("full", "current"),
+            "ego_anchor": self.ego_anchor in ("route", "cv"),
+            "anchor_accel": self.anchor_accel > 0,
+            "anchor_decel": self.anchor_decel > 0,
+            "anchor_lateral_accel": self.anchor_lateral_accel > 0,
+            "anchor_lateral_s": self.anchor_lateral_s > 0,
             "ego_modes": self.ego_modes >= 1,
             "motion_modes": self.motion_modes >= 1,
             "latent_dim": self.latent_dim >= 1,

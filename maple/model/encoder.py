@@ -85,7 +85,8 @@ class RasterEncoder(nn.Module):
 
 
 class MapEncoder(nn.Module):
-    """Lane segments ``(B, M, P, 2)`` (+ boundaries, flags, type, light) -> tokens ``(B, M, D)``.
+    """Lane segments ``(B, M, P, 2)`` (+ boundaries, flags, type, light, speed limit) -> tokens
+    ``(B, M, D)``.
 
     A per-point MLP over [centerline, left, right, direction] (ego frame, scaled) is max-pooled
     over the points (PointNet / VectorNet style), then fused with the segment's flags."""
@@ -98,17 +99,24 @@ class MapEncoder(nn.Module):
         self.type_emb = nn.Embedding(max(int(t) for t in LaneType) + 1, D)
         self.light_emb = (nn.Embedding(max(int(s) for s in LightState) + 1, D)
                           if cfg.light_input else None)
+        self.speed_scale = cfg.speed_scale
+        self.speed = nn.Linear(1, D) if cfg.speed_limit_input else None
         self.flags = nn.Linear(3, D)
         self.out = mlp(D, D, D)
 
     def forward(self, points: Tensor, left: Tensor, right: Tensor, mask: Tensor,
-                flags: Tensor, lane_type: Tensor, light: Tensor) -> Tensor:
+                flags: Tensor, lane_type: Tensor, light: Tensor,
+                speed_limit: Tensor | None = None) -> Tensor:
+        """``speed_limit`` (B, M) m/s: the lane's limit (used with
+        ``ModelConfig.speed_limit_input``)."""
         d = torch.diff(points, dim=-2, append=points[..., -1:, :] * 2 - points[..., -2:-1, :])
         x = torch.cat([points, left, right, d], dim=-1) / self.scale  # (B, M, P, 8)
         h = self.point(x).amax(dim=-2)  # (B, M, D)
         h = h + self.type_emb(lane_type.clamp(min=0))
         if self.light_emb is not None:  # privileged (ModelConfig.light_input)
             h = h + self.light_emb(light.clamp(min=0))
+        if self.speed is not None and speed_limit is not None:
+            h = h + self.speed(speed_limit[..., None].to(h.dtype) / self.speed_scale)
         h = h + self.flags(flags.float())
         return self.out(h) * mask[..., None]
 

@@ -108,14 +108,15 @@ class MapleModel(nn.Module):
         flags = torch.stack([batch.map_has_bounds, batch.map_intersection,
                              batch.map_stop_sign], -1)
         maps = self.map_enc(batch.map_points, batch.map_left, batch.map_right, batch.map_mask,
-                            flags, batch.map_type, batch.map_light[:, :, 0])  # (B, M, D)
+                            flags, batch.map_type, batch.map_light[:, :, 0],
+                            batch.map_speed_limit)  # (B, M, D)
         if batch.raster is not None:
             img = self.raster(batch.raster)  # (B, I, D)
         else:
             img = self.no_image.expand(B, 1, -1)
         det = self.det_queries.expand(B, -1, -1)
         mq = self.map_queries.expand(B, -1, -1)
-        route = self._route_tokens(batch.route)  # (B, Rt, D)
+        route = self._route_tokens(batch.route, batch.route_speed_limit)  # (B, Rt, D)
         parts = [text + seg[0], maps + seg[1], img + seg[2], det + seg[3], mq + seg[4],
                  route + seg[5]]
         ones = lambda t: torch.ones(t.shape[:2], dtype=torch.bool, device=dev)  # noqa: E731
@@ -135,16 +136,18 @@ class MapleModel(nn.Module):
                        det=h[:, o[3]:o[4]], mapq=h[:, o[4]:o[5]], queries=q, static=static,
                        agent_mask=batch.agent_mask)
 
-    def _route_tokens(self, route: Tensor) -> Tensor:
+    def _route_tokens(self, route: Tensor, limit: Tensor | None = None) -> Tensor:
         """The ego route (B, Q, 2) as ``route_tokens`` polyline pieces through the map encoder
-        (the navigation the ego planner follows; also drawn in the raster)."""
+        (the navigation the ego planner follows; also drawn in the raster), each with the
+        lowest speed limit (B, Q) along it."""
         B, Q, _ = route.shape
         n = max(1, min(self.cfg.route_tokens, Q // 2))
         per = Q // n
         pts = route[:, : per * n].reshape(B, n, per, 2)
         z = torch.zeros(B, n, dtype=torch.int64, device=route.device)
+        lim = None if limit is None else limit[:, : per * n].reshape(B, n, per).amin(-1)
         return self.map_enc(pts, pts, pts, torch.ones(B, n, dtype=torch.bool, device=route.device),
-                            torch.zeros(B, n, 3, device=route.device), z, z)
+                            torch.zeros(B, n, 3, device=route.device), z, z, lim)
 
     def transition(self, x: Tensor, agent_mask: Tensor, cache: object) -> Tensor:
         """One latent step: input agent tokens (N, A, D) -> next tokens (N, A, D)."""

@@ -11,12 +11,15 @@ gets exactly the tracks it gets when simulated alone.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from maple.scene.expert import expert_step, poses_of
 from maple.scene.expert_state import (
     FLOAT_FIELDS,
     ExpertParams,
+    ExpertState,
     concat_params,
     concat_states,
     state_view,
@@ -30,13 +33,49 @@ _LOG_ROWS = [FLOAT_FIELDS.index(k) for k in LOG_FIELDS]
 SimResult = tuple[np.ndarray, np.ndarray, ExpertParams, dict]
 
 
-def simulate_batch(builders: list[SceneBuilder]) -> list[SimResult]:
+@dataclass(frozen=True)
+class EgoPerturbation:
+    """A change of the ego's state at one step of a generated scene, from which the expert
+    drives on (the recovery data of :mod:`maple.data.recovery`): at ``step`` the ego is moved
+    ``along`` metres along its route and ``lateral`` metres to its left (the expert then steers
+    back to the offset it was heading for over ``return_s`` seconds), turned by ``heading``
+    radians (the pose at that step; the expert's next steps follow its lateral manoeuvre) and
+    given ``speed`` m/s (None: unchanged). Every other agent reacts to the changed ego as the
+    expert does. A zero perturbation gives the unperturbed scene."""
+
+    step: int
+    lateral: float = 0.0
+    heading: float = 0.0
+    speed: float | None = None
+    along: float = 0.0
+    return_s: float = 3.0
+
+    def apply(self, st: ExpertState, i: int) -> None:
+        """Applies the perturbation to agent ``i`` of ``st`` (in place)."""
+        if self.along:
+            st.s[i] += self.along
+            st.sign_cleared[i] = min(st.sign_cleared[i], st.s[i])  # signs ahead count again
+        if self.lateral:
+            st.d[i] += self.lateral
+            st.lat_from[i] = st.d[i]
+            st.lat_t[i] = 0.0
+            st.lat_T[i] = max(self.return_s, 0.5)
+        if self.speed is not None:
+            st.v[i] = max(float(self.speed), 0.0)
+            st.a[i] = 0.0
+        if self.heading:
+            st.d_rate[i] = np.tan(self.heading) * max(float(st.v[i]), 2.0)
+
+
+def simulate_batch(builders: list[SceneBuilder],
+                   perturb: list[EgoPerturbation | None] | None = None) -> list[SimResult]:
     """Runs the expert over the scenes of ``builders`` (all with the same ``num_steps``).
 
     Returns per scene: states ``(A, S, 5)``
     ``[x, y, yaw, speed, accel]``, valid ``(A, S)``, the scene's params and a log dict
     (``route`` (A, S) route index of the scene's own world, ``s`` (A, S), ``lc_side`` (A, S)).
     The params are drawn from each scene's rng, as when it is simulated alone.
+    ``perturb``: per scene an :class:`EgoPerturbation` of its ego (agent 0) or None.
     """
     if not builders:
         return []
@@ -79,6 +118,10 @@ def simulate_batch(builders: list[SceneBuilder]) -> list[SimResult]:
             if cull:
                 last_d[k] = b.cull(view, keep[k], last_d[k], world)
             b.run_scripts(view, step, world)
+        if perturb is not None:
+            for k, p in enumerate(perturb):
+                if p is not None and p.step == step:
+                    p.apply(st, int(bounds[k]))
         valid[step] = st.active
         routes[step] = st.route
         lc[step] = st.lc_side

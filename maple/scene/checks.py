@@ -35,15 +35,19 @@ def boxes_overlap(a: np.ndarray, b: np.ndarray, tol: float = 0.01) -> np.ndarray
     return out
 
 
-def collision_pairs(scene: Scene) -> list[tuple[int, int, int]]:
-    """``(i, j, first_step)`` for every pair of agents whose boxes overlap."""
+def collision_pairs(scene: Scene, agents=None) -> list[tuple[int, int, int]]:
+    """``(i, j, first_step)`` for every pair of agents whose boxes overlap (``agents``: only
+    the pairs with one of these agent indices, ``i`` being it)."""
     ag = scene.agents
     st, val = ag.states, ag.valid
     A = ag.num_agents
     diag = np.hypot(ag.length, ag.width)
     out = []
-    for i in range(A - 1):
-        j = np.arange(i + 1, A)
+    rows = range(A - 1) if agents is None else [int(a) for a in agents]
+    for i in rows:
+        j = np.arange(i + 1, A) if agents is None else np.delete(np.arange(A), i)
+        if len(j) == 0:
+            continue
         both = val[i][None, :] & val[j]  # (J, S)
         d = np.hypot(st[j, :, 0] - st[i, None, :, 0], st[j, :, 1] - st[i, None, :, 1])
         close = both & (d < (diag[i] + diag[j])[:, None] / 2)

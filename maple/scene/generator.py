@@ -12,6 +12,8 @@ Public API::
     generate_scenes(types, n, seed, *, duration_s=15.0, workers=1) -> Iterator[Scene]
     generate_batch(plan, *, duration_s=15.0, randomize_pose=True, reject_unsafe=True)
         -> list[(Scene, report dict)]                # the scenes of a plan, stepped together
+    perturbed_scenes(items, *, duration_s=15.0) -> list[Scene]   # the ego's state changed at
+                                                     # one step, the expert driving on from it
     scene_seed(scenario_type, seed) -> int           # the stable per-scene RNG seed
 
 A scene is seeded by a stable hash (BLAKE2b) of ``(scenario_type, seed)`` into a
@@ -49,7 +51,7 @@ import numpy as np
 from maple.errors import MapleInputError
 from maple.geometry.planar import wrap_angle_half_open
 from maple.scene import roads
-from maple.scene.batch import simulate_batch
+from maple.scene.batch import EgoPerturbation, simulate_batch
 from maple.scene.checks import count_violations
 from maple.scene.scenarios import SCENARIOS, ScenarioContext, ScenarioSpec
 from maple.scene.types import (
@@ -125,8 +127,10 @@ def _check_duration(duration_s: float) -> None:
 
 
 def _draws(items: list[tuple[ScenarioSpec, int, int]], duration_s: float,
-           randomize_pose: bool) -> list[Scene]:
-    """The scenes of ``(spec, seed, attempt)`` items, simulated together."""
+           randomize_pose: bool, perturb: list[EgoPerturbation | None] | None = None
+           ) -> list[Scene]:
+    """The scenes of ``(spec, seed, attempt)`` items, simulated together (``perturb``: per
+    item a change of its ego's state, :class:`~maple.scene.batch.EgoPerturbation`)."""
     S = int(round(duration_s / DT)) + 1
     ctxs = []
     for spec, seed, attempt in items:
@@ -134,7 +138,7 @@ def _draws(items: list[tuple[ScenarioSpec, int, int]], duration_s: float,
         ctx = ScenarioContext(rng, S, _world_for)
         spec.setup(ctx)
         ctxs.append(ctx)
-    sims = simulate_batch(ctxs)
+    sims = simulate_batch(ctxs, perturb)
     return [_assemble(spec, seed, ctx, states, valid, log, randomize_pose)
             for (spec, seed, _), ctx, (states, valid, _, log) in zip(items, ctxs, sims,
                                                                     strict=True)]
@@ -200,6 +204,25 @@ def generate_scene(scenario_type: str, seed: int, *, duration_s: float = DEFAULT
         return _draws([(spec, seed, 0)], duration_s, randomize_pose)[0]
     return generate_scene_report(scenario_type, seed, duration_s=duration_s,
                                  randomize_pose=randomize_pose)[0]
+
+
+def perturbed_scenes(items: list[tuple[str, int, int, EgoPerturbation]], *,
+                     duration_s: float = DEFAULT_DURATION_S, randomize_pose: bool = True
+                     ) -> list[Scene]:
+    """Scenes re-simulated with their ego's state changed at one step: per item
+    ``(scenario_type, seed, attempt, perturbation)``, where ``attempt`` is the draw the scene
+    came from (its report's ``attempts - 1``). Until the perturbation's step each scene is the
+    original byte for byte; from there the expert drives the changed ego (and every other
+    agent reacts to it). Simulated together in chunks of :data:`CHUNK`; nothing is re-drawn
+    (check the result, e.g. :func:`maple.scene.checks.collision_pairs`)."""
+    _check_duration(duration_s)
+    out: list[Scene] = []
+    for lo in range(0, len(items), CHUNK):
+        chunk = items[lo:lo + CHUNK]
+        specs = [(_check_type(t, "scenario_type"), int(seed), int(att)) for t, seed, att, _ in
+                 chunk]
+        out += _draws(specs, duration_s, randomize_pose, [p for *_, p in chunk])
+    return out
 
 
 def scene_plan(types: list[str] | None, n: int, seed: int) -> list[tuple[str, int]]:

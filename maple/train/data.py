@@ -17,7 +17,7 @@ depends only on ``(seed, epoch, index)``.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +26,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from maple.data.config import SampleConfig
 from maple.data.dataset import Batch, SceneWindowDataset, collate
+from maple.data.recovery import RecoveryConfig, recovery_windows
 from maple.errors import MapleInputError
 from maple.scene.generator import generate_scenes, list_scenario_types
 from maple.train.distributed import DistInfo
@@ -66,6 +67,9 @@ class DataConfig:
     """Batches each loader worker builds ahead."""
     duration_s: float = 15.0
     """Generator: scene length in seconds."""
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
+    """Generator: recovery windows, the ego's state at a window start perturbed and the
+    expert's drive from there as the target (:mod:`maple.data.recovery`; off by default)."""
 
     def __post_init__(self) -> None:
         if self.scenes < 1 or self.eval_scenes < 0 or self.batch_size < 1:
@@ -78,26 +82,39 @@ class DataConfig:
                              f"(see `maple scenes types`)")
 
 
-def load_scenes(source: str, n: int, seed: int, cfg: DataConfig) -> list:
-    """Scenes of a source: generated (``n`` from ``seed``) or read from a folder."""
+def load_scenes(source: str, n: int, seed: int, cfg: DataConfig,
+                with_attempts: bool = False) -> list:
+    """Scenes of a source: generated (``n`` from ``seed``) or read from a folder;
+    ``with_attempts``: ``(scene, attempt)`` pairs, the generator's draw each scene came from
+    (0 for scenes read from files)."""
     if source == "generator":
         import os
 
         workers = cfg.workers if cfg.workers > 0 else (os.cpu_count() or 1)
-        return list(generate_scenes(list(cfg.types) or None, n, seed, workers=workers,
-                                    duration_s=cfg.duration_s))
+        out = list(generate_scenes(list(cfg.types) or None, n, seed, workers=workers,
+                                   duration_s=cfg.duration_s, with_report=True))
+        return ([(sc, rep["attempts"] - 1) for sc, rep in out] if with_attempts
+                else [sc for sc, _ in out])
     path = Path(source)
     if not path.exists():
         raise MapleInputError("no such scene folder", source=path, field="data.source")
-    return list(SceneWindowDataset(path, SampleConfig()).scenes)
+    scenes = list(SceneWindowDataset(path, SampleConfig()).scenes)
+    return [(sc, 0) for sc in scenes] if with_attempts else scenes
 
 
 def build_datasets(cfg: DataConfig, sample: SampleConfig
                    ) -> tuple[SceneWindowDataset, SceneWindowDataset | None]:
-    """The training and held-out window datasets."""
-    train = SceneWindowDataset(load_scenes(cfg.source, cfg.scenes, cfg.seed, cfg), sample,
-                               window_step=cfg.window_step, random_rate=cfg.random_rate,
-                               seed=cfg.seed)
+    """The training and held-out window datasets (the training set with its recovery
+    windows, :mod:`maple.data.recovery`, when ``cfg.recovery.per_scene`` > 0)."""
+    pairs = load_scenes(cfg.source, cfg.scenes, cfg.seed, cfg, with_attempts=True)
+    scenes = [sc for sc, _ in pairs]
+    extra = []
+    if cfg.recovery.per_scene > 0 and cfg.source == "generator":
+        extra = recovery_windows(scenes, [a for _, a in pairs], cfg.recovery, sample,
+                                 seed=cfg.seed, window_step=cfg.window_step,
+                                 duration_s=cfg.duration_s)
+    train = SceneWindowDataset(scenes, sample, window_step=cfg.window_step,
+                               random_rate=cfg.random_rate, seed=cfg.seed, extra=extra)
     held = None
     if cfg.eval_scenes > 0 or cfg.eval_source != "generator":
         held = SceneWindowDataset(load_scenes(cfg.eval_source, cfg.eval_scenes, cfg.eval_seed,

@@ -67,10 +67,18 @@ class StageConfig:
     """SFT: background agents follow the motion head or their logged future."""
     rl_group_size: int = 4
     """GRPO: rollouts per scene (Q)."""
-    rl_actions: tuple[str, ...] = ("latent", "mode", "planner")
+    rl_actions: tuple[str, ...] = ("latent", "planner")
     """GRPO: sampled actions whose log-probability is trained: planner latents (`latent`),
     the ego mode drawn from the mode scorer (`mode`), planner choices from the selector
-    (`planner`)."""
+    (`planner`). Without `mode` the ego follows its navigation command's mode in RL, as
+    `maple eval` drives it by default (`--ego-mode command`); with it RL samples the mode
+    scorer, which `maple eval --ego-mode scorer` then follows (the paper's form)."""
+    rl_ego_advantage: bool = True
+    """GRPO: the ego's actions (its planner latent and mode) get their own advantage, from
+    the group-centred ego return G + r^e (``RewardTerms.ego_total``), and the reactive agents'
+    actions the advantage of the total return R; False: every action the advantage of R, the
+    paper's Eq. grpo_loss (the ego's reward is then 1 of 1 + N_R vehicle terms and its
+    log-probability summed with the reactive agents')."""
     rl_background: Literal["motion", "log"] = "motion"
     """GRPO: background agents follow the motion head or their log."""
     rl_inner_iters: int = 1
@@ -321,16 +329,27 @@ def sft_step(
     return loss, terms, trace
 
 
-def rl_logp(trace: RolloutTrace, actions: tuple[str, ...]) -> Tensor:
-    """Per-frame log-probability ``(N, R)`` of the chosen action kinds."""
+def rl_logp(trace: RolloutTrace, actions: tuple[str, ...], part: str = "all") -> Tensor:
+    """Per-frame log-probability ``(N, R)`` of the chosen action kinds; ``part``: ``"all"``,
+    the ego's actions (``"ego"``: its planner latent and mode) or the others' (``"others"``:
+    the reactive agents' latents and the planner choices)."""
     lp = torch.zeros_like(trace.logp)
+    ego = trace.logp_ego if trace.logp_ego is not None else torch.zeros_like(trace.logp)
     if "latent" in actions:
-        lp = lp + trace.logp_latent
-    if "mode" in actions:
+        lp = lp + {"all": trace.logp_latent, "ego": ego,
+                   "others": trace.logp_latent - ego}[part]
+    if "mode" in actions and part in ("all", "ego"):
         lp = lp + trace.logp_mode
-    if "planner" in actions:
+    if "planner" in actions and part in ("all", "others"):
         lp = lp + torch.nn.functional.pad(trace.logp_planner[:, None], (0, trace.horizon))
     return lp
+
+
+def rl_parts(trace: RolloutTrace, cfg: StageConfig) -> dict[str, Tensor]:
+    """Part -> its per-frame log-probability (N, R) (:func:`rl_logp`): the ego's and the
+    others' with ``cfg.rl_ego_advantage``, else all of them together."""
+    parts = ("ego", "others") if cfg.rl_ego_advantage else ("all",)
+    return {p: rl_logp(trace, cfg.rl_actions, p) for p in parts}
 
 
 def rl_rollout(
@@ -369,25 +388,41 @@ def rl_step(
     ref_model=None,
     generator: torch.Generator | None = None,
     replay: RolloutTrace | None = None,
-    old_logp: Tensor | None = None,
+    old_logp: dict[str, Tensor] | None = None,
 ) -> tuple[Tensor, dict[str, Tensor], RolloutTrace]:
     """One GRPO loss. ``replay``/``old_logp``: re-evaluate a previous group's actions under the
-    current parameters (inner iterations with the clipped ratio)."""
+    current parameters (inner iterations with the clipped ratio); ``old_logp`` maps each part
+    of :func:`rl_parts` to its (B, G, R) log-probabilities. With ``cfg.rl_ego_advantage`` the
+    loss is the sum of the ego part's (advantage of ``ego_total``) and the others' (advantage
+    of ``total``)."""
     ctx = model.encode(batch)  # shared by the group's rollouts and the SFT anchor
     trace = rl_rollout(model, batch, cfg, reward_cfg, generator, replay, context=ctx)
     B, G = batch.batch_size, cfg.rl_group_size
     R = trace.horizon + 1
     rw = trace.rewards if replay is None else replay.rewards
-    returns = rw.total.detach().view(B, G)
-    adv = group_advantages(returns, scale_std=loss_cfg.scale_std, eps=loss_cfg.std_eps)
-    logp = rl_logp(trace, cfg.rl_actions).view(B, G, R)
+    eps = dict(scale_std=loss_cfg.scale_std, eps=loss_cfg.std_eps)
+    adv = {"all": group_advantages(rw.total.detach().view(B, G), **eps)}
+    adv["others"] = adv["all"]
+    adv["ego"] = group_advantages(rw.ego_total.detach().view(B, G), **eps)
     mask = trace.step_mask.view(B, G, R)
+    parts = rl_parts(trace, cfg)
     ref = None
     if ref_model is not None and loss_cfg.kl_beta > 0:
         with torch.no_grad():
             rtr = rl_rollout(ref_model, batch, cfg, reward_cfg, replay=trace.detach())
-        ref = rl_logp(rtr, cfg.rl_actions).view(B, G, R)
-    terms = dict(grpo_loss(logp, adv, mask, old_logp=old_logp, ref_logp=ref, cfg=loss_cfg))
+        ref = rl_parts(rtr, cfg)
+    terms: dict[str, Tensor] = {}
+    for name, logp in parts.items():
+        t = grpo_loss(logp.view(B, G, R), adv[name], mask,
+                      old_logp=None if old_logp is None else old_logp[name],
+                      ref_logp=None if ref is None else ref[name].view(B, G, R), cfg=loss_cfg)
+        for k, v in t.items():
+            terms[k] = terms[k] + v if k in terms else v
+            if len(parts) > 1:
+                terms[f"{k}_{name}"] = v
+    if len(parts) > 1:  # diagnostics are means, not sums, over the parts
+        for k in ("rl/clip_frac", "rl/adv_abs", "rl/kl"):
+            terms[k] = terms[k] / len(parts)
     loss = terms["rl"]
     if cfg.rl_plan_anchor > 0:
         anchor, aterms, _ = sft_anchor(model, batch, loss_cfg, context=ctx)

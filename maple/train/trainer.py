@@ -131,7 +131,8 @@ def build_model(cfg: TrainConfig) -> MapleModel:
 
 # Options added after checkpoints were written: a stored config without the key was trained
 # with the value given here (the privileged inputs before issue 11), not with today's default.
-_EARLIER_DEFAULTS = {"model": {"behavior_input": True, "light_input": True},
+_EARLIER_DEFAULTS = {"model": {"behavior_input": True, "light_input": True,
+                               "speed_limit_input": False, "ego_anchor": "cv"},
                      "sample": {"route_source": "driven"}}
 
 
@@ -220,11 +221,11 @@ def _stage_fn(stage: str, cfg: TrainConfig, ref_model=None, rank: int = 0,
                                        ref_model=ref_model, generator=gen, replay=replay,
                                        old_logp=old)
             if k > 1 and replay is None:
-                from maple.train.stages import rl_logp
+                from maple.train.stages import rl_parts
 
                 B, G, R = batch.batch_size, sc.rl_group_size, trace.horizon + 1
                 state["trace"] = trace
-                state["old_logp"] = rl_logp(trace, sc.rl_actions).view(B, G, R)
+                state["old_logp"] = {p: v.view(B, G, R) for p, v in rl_parts(trace, sc).items()}
         metrics = {f"loss/{stage}/{name}": float(v.detach() if torch.is_tensor(v) else v)
                    for name, v in terms.items()
                    if not name.startswith(("reward/", "rollout/", "descriptor/"))}

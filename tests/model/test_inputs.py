@@ -74,8 +74,13 @@ def test_checkpoints_from_before_the_options_keep_their_inputs():
     assert up["model"]["behavior_input"] is True and up["model"]["light_input"] is True
     assert up["sample"]["route_source"] == "driven"
     assert "behavior_input" not in raw["model"]  # the input is left alone
-    new = {"model": {"behavior_input": False, "light_input": False},
+    # a checkpoint that knew the first options but not the speed limits and the route anchor
+    mid = {"model": {"behavior_input": False, "light_input": False},
            "sample": {"route_source": "lanes"}}
+    up = upgrade_config(mid)
+    assert up["model"]["speed_limit_input"] is False and up["model"]["ego_anchor"] == "cv"
+    new = {"model": {"behavior_input": False, "light_input": False, "speed_limit_input": True,
+                     "ego_anchor": "route"}, "sample": {"route_source": "lanes"}}
     assert upgrade_config(new) == new
 
 

@@ -82,18 +82,41 @@ def test_rl_terms_and_replay(tiny_batch):
     loss, terms, trace = rl_step(model, tiny_batch, LC, SC, generator=gen)
     assert torch.isfinite(loss)
     assert trace.rewards is not None and trace.group_size == 3
-    assert {"rl", "rl/pg", "reward/total", "rollout/collision_rate"} <= set(terms)
+    assert {"rl", "rl/pg", "rl/pg_ego", "rl/pg_others", "reward/total", "reward/ego_total",
+            "rollout/collision_rate"} <= set(terms)
+    # the ego's own advantage and the others': the two parts add up to the loss
+    torch.testing.assert_close(terms["rl/pg"], terms["rl/pg_ego"] + terms["rl/pg_others"])
     loss.backward()
     assert _grads(model) > 0
     assert model.selector.net[0].weight.grad.abs().sum() > 0
-    assert model.mode_scorer.net[0].weight.grad.abs().sum() > 0
+    # by default the ego follows its command's mode in RL, as maple eval drives it
+    R = trace.horizon + 1
+    cmd = (tiny_batch.commands[:, :R] - 1).clamp(0, 5).repeat_interleave(3, 0)
+    assert (trace.ego_mode == cmd).all()
+    assert model.mode_scorer.net[0].weight.grad is None
+    # the parts of the log-probability: ego (latent) + others (latents, planner choices)
+    parts = {p: rl_logp(trace, SC.rl_actions, p) for p in ("all", "ego", "others")}
+    torch.testing.assert_close(parts["all"], parts["ego"] + parts["others"])
+    torch.testing.assert_close(parts["ego"], trace.logp_ego)
     # replaying the same actions under the same parameters gives the same log-probabilities
     with torch.no_grad():
-        again = rollout(model, tiny_batch, policy="sample", group_size=3, ego_mode="scorer",
+        again = rollout(model, tiny_batch, policy="sample", group_size=3,
                         select_planners=True, replay=trace.detach(), rewards=False)
     a = rl_logp(again, SC.rl_actions)
     b = rl_logp(trace, SC.rl_actions).detach()
     assert torch.allclose(a, b, atol=1e-3, rtol=1e-5)
+
+
+def test_rl_with_the_mode_scorer_and_one_advantage(tiny_batch):
+    """The paper's form: the ego mode sampled from the scorer (trained), one advantage of the
+    total return for every action."""
+    sc = StageConfig(rl_group_size=3, rl_actions=("latent", "mode", "planner"),
+                     rl_ego_advantage=False)
+    model = tiny_model().train()
+    loss, terms, _ = rl_step(model, tiny_batch, LC, sc, generator=torch.Generator().manual_seed(1))
+    assert "rl/pg_ego" not in terms
+    loss.backward()
+    assert model.mode_scorer.net[0].weight.grad.abs().sum() > 0
 
 
 def test_sft_supervises_the_plan_the_greedy_policy_drives(tiny_batch):
