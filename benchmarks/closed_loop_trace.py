@@ -36,17 +36,17 @@ def main() -> None:
         if rid is None:
             raise SystemExit(f"error: no b2d-lite route {name!r}")
         scene = routes[rid].load()
-        plans: list[tuple[float, np.ndarray]] = []
+        plans: list[tuple[int, np.ndarray]] = []
         plan = policy.plan
 
         def traced(obs, plan=plan, plans=plans):
             out = plan(obs)
-            plans.append((obs.ego_speed, policy.last_plan.copy()))
+            plans.append((obs.step, policy.last_plan.copy()))
             return out
 
         policy.plan = traced
         try:
-            res = run_route(scene, policy)
+            res = run_route(scene, policy, route_end_step=routes[rid].route_end_step)
         finally:
             policy.plan = plan
         log_v = scene.agents.states[scene.ego_index, :, 3]
@@ -55,9 +55,8 @@ def main() -> None:
               f"{res.route_length:.0f} m, events {events[:8]}")
         k_every = max(1, int(round(args.every / 0.1)))
         dt_plan = policy.model_waypoint_dt
-        per_plan = max(1, int(round(len(res.t) / max(len(plans), 1))))
-        for k in range(0, len(res.t), k_every):
-            _, p = plans[min(k // per_plan, len(plans) - 1)]
+        for k in range(res.start_step, len(res.t), k_every):
+            p = [q for step, q in plans if step <= k][-1]  # the plan being followed at k
             steps = np.diff(np.vstack([[0.0, 0.0], p]), axis=0)
             pv = np.linalg.norm(steps, axis=1) / dt_plan
             print(f"  t={res.t[k]:4.1f} s  v={res.speed[k]:5.2f}  logged v="

@@ -167,6 +167,53 @@ def scenes_generate(
     typer.echo(f"wrote {n} scenes to {out}")
 
 
+@scenes_app.command("dagger")
+def scenes_dagger(
+    checkpoint: Annotated[Path, typer.Option(help="The policy to drive: a run folder or "
+                                                  "checkpoint (its training scenes are driven).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder: scene files and "
+                                                          "windows.json.")],
+    scenes: Annotated[int, typer.Option(min=0, help="Drive the first N training scenes of the "
+                                                    "checkpoint's run (0: all).")] = 0,
+    branches: Annotated[int, typer.Option(min=1, help="Branch points per drive: the replans "
+                                                      "where the ego drifted farthest.")] = 3,
+    min_offset: Annotated[float, typer.Option(
+        "--min-offset", min=0.0, help="Branch only replans whose offset score (m) reaches "
+        "this.")] = 0.5,
+    workers: Annotated[int, typer.Option(min=1, help="Processes that drive.")] = 2,
+    trust_config: Annotated[bool, typer.Option(
+        "--trust-config", help="Build the checkpoint's model even beyond the limits.")] = False,
+) -> None:
+    """DAgger windows: drive a checkpoint in closed loop on its run's training scenes, branch
+    its drives where they drifted from the logged expert, let the expert drive on from there
+    and write those windows (train on them with `maple train --set data.extra_windows=OUT`)."""
+    from maple.data.recovery import write_windows
+    from maple.eval.dagger import DaggerConfig, dagger_windows
+    from maple.train.data import load_scenes
+    from maple.train.trainer import find_checkpoint, load_model
+
+    if not checkpoint.exists():
+        raise MapleInputError("no such checkpoint", source=checkpoint, field="--checkpoint")
+    ckpt = find_checkpoint(checkpoint)
+    _, cfg = load_model(ckpt, trust_config=trust_config)
+    if cfg.data.source != "generator":
+        raise MapleInputError("DAgger needs a run trained on the built-in generator (its "
+                              "expert labels the drives)", source=ckpt, field="--checkpoint")
+    check_output_dir(out, "--out")
+    n = cfg.data.scenes if scenes == 0 else min(scenes, cfg.data.scenes)
+    pairs = load_scenes("generator", n, cfg.data.seed, cfg.data, with_attempts=True)
+    dc = DaggerConfig(branches=branches, min_offset=min_offset, workers=workers)
+    bar = _progress(range(len(pairs)), len(pairs), "dagger drives")
+    wins = dagger_windows(str(ckpt), [sc for sc, _ in pairs], [a for _, a in pairs], dc,
+                          cfg.sample, duration_s=cfg.data.duration_s,
+                          trust_config=trust_config, progress=lambda _o: bar.update(1))
+    bar.close()
+    path = write_windows(out, wins, {"checkpoint": str(ckpt), "scenes": n,
+                                     "branches": branches, "min_offset": min_offset})
+    typer.echo(f"{sum(len(w) for _, w in wins)} DAgger windows from {n} drives of {ckpt} -> "
+               f"{path}")
+
+
 @scenes_app.command("types")
 def scenes_types() -> None:
     """List the generator's scenario types with their ability group."""

@@ -12,7 +12,9 @@ import typer
 
 
 def train_command(
-    stage: Annotated[str, typer.Option(help="pretrain, sft, rl or all (in that order).")] = "all",
+    stage: Annotated[str, typer.Option(
+        help="pretrain, sft, dagger, rl or all (in that order; dagger only with dagger.steps "
+             "> 0).")] = "all",
     config: Annotated[Path | None, typer.Option(
         help="TOML run config (e.g. configs/tiny.toml); defaults otherwise.")] = None,
     set_: Annotated[list[str] | None, typer.Option(
@@ -34,8 +36,8 @@ def train_command(
         "--list-keys", help="Print every config key with its doc and exit.")] = False,
     quiet: Annotated[bool, typer.Option(help="No per-stage log lines.")] = False,
 ) -> None:
-    """Train MAPLE: pretraining, rollout SFT and GRPO (each resumable; checkpoints in
-    <out_dir>/<name>/)."""
+    """Train MAPLE: pretraining, rollout SFT, DAgger (optional) and GRPO (each resumable;
+    checkpoints in <out_dir>/<name>/)."""
     from maple.configio import field_docs
     from maple.fileio import atomic_write_text
     from maple.train.hooks import ObserverList, load_observer

@@ -126,6 +126,11 @@ class RewardConfig:
     """Subtracted once from the ego's vehicle reward when it collides in the rollout: more than
     any wait can cost (at most T x no_progress_cost plus the forgone RC, about 8 + 5 at
     T = 8), as the driving score prices a collision (x 0.5 .. 0.65) and a wait not at all."""
+    ego_collision_at_fault: bool = True
+    """Price only the ego's collisions at fault: with an agent whose centre is not behind the
+    ego's rear quarter (being hit from behind is not the ego's doing; nuPlan's at-fault rule).
+    A model's imagined agents drive into the ego more than real ones: slowing down for them
+    would be learnt otherwise."""
     red_light_cost: float = 10.0
     """Subtracted from the ego's vehicle reward per red-light crossing (DS x 0.7)."""
     stop_sign_cost: float = 5.0
@@ -665,11 +670,23 @@ def total_return(global_: Tensor, diversity: Tensor, vehicle: Tensor,
 
 def ego_penalty(inputs: RewardInputs, collision: Tensor, cfg: RewardConfig) -> Tensor:
     """(N,) what the ego's rollout costs for Bench2Drive's priced events (frames 1..T):
-    ``ego_collision_cost`` once when it collides, ``red_light_cost`` per red-light crossing
+    ``ego_collision_cost`` once when it collides (at fault, ``ego_collision_at_fault``),
+    ``red_light_cost`` per red-light crossing
     (:func:`maple.descriptors.red_light_crossings`), ``stop_sign_cost`` per stop-sign line
     crossed without having come below ``stopped_speed`` in the frames before the crossing."""
     f = inputs.states.dtype
-    out = cfg.ego_collision_cost * collision[:, 0, 1:].any(-1).to(f)
+    hit = collision[:, 0, 1:]  # (N, T)
+    if cfg.ego_collision_at_fault and cfg.ego_collision_cost and bool(hit.any()):
+        pairs = collision_pairs(inputs.states, inputs.valid, inputs.size.to(f),
+                                tol=cfg.collision_tol)[:, 1:, 0]  # (N, T, A): the ego's
+        st = inputs.states[:, :, 1:]  # (N, A, T, 5)
+        ego = st[:, 0]  # (N, T, 5)
+        rel = st[..., :2] - ego[:, None, :, :2]  # (N, A, T, 2)
+        lon = rel[..., 0] * torch.cos(ego[None, ..., 2].transpose(0, 1)) + \
+            rel[..., 1] * torch.sin(ego[None, ..., 2].transpose(0, 1))
+        behind = lon.transpose(1, 2) < -inputs.size[:, None, :1, 0].to(f) / 4  # (N, T, A)
+        hit = (pairs & ~behind).any(-1)
+    out = cfg.ego_collision_cost * hit.any(-1).to(f)
     if cfg.red_light_cost == 0 and (cfg.stop_sign_cost == 0 or inputs.map_stop_sign is None):
         return out
     ego = inputs.states[:, :1]  # (N, 1, R, 5)

@@ -321,6 +321,7 @@ class FrameSetup:
     step_s: Tensor | float
     generator: torch.Generator | None
     prior_plans: bool = False  # teacher: also decode the prior means (plans_prior)
+    sample_reactive: bool = True  # sample: the reactive agents draw their latents too
     ego_route: object | None = None  # maple.model.anchor.RouteProfile: the ego's route anchor
     wp_times: Tensor | None = None  # (N, W) seconds of the waypoints after their frame
 
@@ -375,9 +376,13 @@ def decode_frame(model, fs: FrameSetup, z: Tensor, states: Tensor, commands: Ten
     # every controlled agent's planner in one grouped pass
     csc = (cs[0][:, :Nc], cs[1][:, :Nc])
     tgt = None if future is None else to_local(future, pose[:, :Nc], csc)
+    sampled = None
+    if fs.policy == "sample" and not fs.sample_reactive:  # only the ego draws its latent
+        sampled = torch.zeros(N, Nc, dtype=torch.bool, device=z.device)
+        sampled[:, 0] = True
     po = pool(z[:, :Nc], fs.rows, tgt, future_valid, _LATENT[fs.policy], fs.generator,
               cfg.pos_scale, z_given=latents, sample=fs.sample_posterior, base=plan_base,
-              need_logp=fs.policy == "sample", gru=fs.gru, ego_mode=mode)
+              need_logp=fs.policy == "sample", gru=fs.gru, ego_mode=mode, sample_rows=sampled)
     # every decoded trajectory (the ego's modes, then the reactive plans) to the ego frame
     slot = fs.rows.slot_of_row
     world = from_local(po.rows_traj, pose[:, slot], (cs[0][:, slot], cs[1][:, slot]))
@@ -398,7 +403,8 @@ def decode_frame(model, fs: FrameSetup, z: Tensor, states: Tensor, commands: Ten
         plans_prior = torch.cat([ego_pp, wpp[:, E:]], 1)
     if fs.policy == "sample":
         logp_ego = po.logp_z[:, 0]
-        logp = logp_ego + (po.logp_z[:, 1:] * fs.mask[:, 1:Nc]).sum(-1)
+        react = fs.mask[:, 1:Nc] if fs.sample_reactive else torch.zeros_like(fs.mask[:, 1:Nc])
+        logp = logp_ego + (po.logp_z[:, 1:] * react).sum(-1)
     else:
         logp = logp_ego = torch.zeros_like(logp_mode)
     # motion head (every slot; followed by the background agents)
@@ -460,6 +466,7 @@ def rollout(
     aux: bool = True,
     score_planners: bool = False,
     prior_plans: bool = False,
+    sample_reactive: bool = True,
 ) -> RolloutTrace:
     """Rolls ``batch`` forward ``horizon`` steps (default: the batch's T) in latent space.
 
@@ -493,6 +500,9 @@ def rollout(
     ``prior_plans``: with ``policy="teacher"``, also decode every controlled agent's prior
     mean latent (what the greedy policy drives) at every frame, into ``aux["plans_prior"]``
     (N, Nc, R, W, 2) ego frame; the rollout itself advances on the posterior plans.
+    ``sample_reactive``: with ``policy="sample"``, the reactive agents draw their latents too
+    (False: they follow their prior means, only the ego's latent is an action; a replayed
+    trace must have been made the same way).
     """
     T = batch.rollout_steps.shape[1] - 1 if horizon is None else int(horizon)
     if T < 0 or T > batch.rollout_steps.shape[1] - 1:
@@ -555,7 +565,8 @@ def rollout(
         map_keys=model.state_head.map_keys(map_tokens), map_mask=map_mask, mask=mask,
         static=static, wp=wp, u=_uniform(stride / wstride), step_s=_uniform(step_s),
         generator=generator, prior_plans=prior_plans and policy == "teacher",
-        ego_route=ego_route_profile(model, batch, G), wp_times=wp_t)
+        sample_reactive=sample_reactive, ego_route=ego_route_profile(model, batch, G),
+        wp_times=wp_t)
     transition, decode = model.transition, decode_frame
     if compiled:
         from maple.compile import compiled_frame

@@ -445,3 +445,15 @@ def test_red_light_and_stop_sign_costs():
     stopped.states[0, 0, :, 0] = torch.tensor(xs)
     stopped.states[0, 0, :, 3] = torch.tensor([10.0, 10.0, 0.0, 0.0, 10.0])
     assert compute_rewards(stopped).ego_penalty.tolist() == [0.0]
+
+
+def test_being_hit_from_behind_is_not_the_egos_collision():
+    # a car runs into the standing ego from behind at frame 2 (and stays on it)
+    rear = build({0: still(0.0, 0.0), 1: [(-12.0, 0.0), (-6.0, 0.0), (-3.0, 0.0), (-3.0, 0.0),
+                                          (-3.0, 0.0)]}, speed={1: 6.0})
+    t = compute_rewards(rear)
+    assert t.collision[0, 0, 2] and t.ego_penalty.tolist() == [0.0]
+    assert compute_rewards(rear, RewardConfig(ego_collision_at_fault=False)
+                           ).ego_penalty.tolist() == [20.0]
+    # the ego running into a car ahead is its collision
+    assert compute_rewards(collision_scene()).ego_penalty.tolist() == [20.0]

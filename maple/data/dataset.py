@@ -250,13 +250,10 @@ class SceneWindowDataset(Dataset):
         self.items: list[tuple[int, int]] = []
         for i, sc in enumerate(self.scenes):
             self.items += [(i, t) for t in valid_windows(sc, self.config)[::window_step]]
+        self.num_base = len(self.scenes)
+        self.window_step, self.attempts = window_step, [0] * len(self.scenes)
         self.num_extra = 0
-        for sc, starts in extra:
-            self.scenes.append(sc)
-            fit = set(valid_windows(sc, self.config))
-            add = [(len(self.scenes) - 1, int(t)) for t in starts if int(t) in fit]
-            self.items += add
-            self.num_extra += len(add)
+        self._add_extra(extra)
         if not self.items:
             before, after = self.config.span()
             raise MapleInputError(
@@ -266,6 +263,23 @@ class SceneWindowDataset(Dataset):
 
     def __len__(self) -> int:
         return len(self.items)
+
+    def with_extra(self, extra: Sequence[tuple[Scene, Sequence[int]]]) -> SceneWindowDataset:
+        """A dataset of this one's windows and, after them, ``extra``'s (the scenes are
+        shared, not copied)."""
+        out = SceneWindowDataset.__new__(SceneWindowDataset)
+        out.__dict__.update(self.__dict__)
+        out.scenes, out.items = list(self.scenes), list(self.items)
+        out._add_extra(extra)
+        return out
+
+    def _add_extra(self, extra: Sequence[tuple[Scene, Sequence[int]]]) -> None:
+        for sc, starts in extra:
+            self.scenes.append(sc)
+            fit = set(valid_windows(sc, self.config))
+            add = [(len(self.scenes) - 1, int(t)) for t in starts if int(t) in fit]
+            self.items += add
+            self.num_extra += len(add)
 
     def set_epoch(self, epoch: int) -> None:
         """Changes the per-item random draws (stride, noise) for a new epoch."""

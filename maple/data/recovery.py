@@ -18,8 +18,10 @@ Everything is seeded by the run's data seed and the scene's position in the set.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -56,6 +58,30 @@ class RecoveryConfig:
             raise ValueError("recovery: per_scene must be >= 0 and windows >= 1")
         if min(self.lateral, self.heading, self.speed) < 0 or not 0.0 <= self.rest <= 1.0:
             raise ValueError("recovery: lateral, heading, speed must be >= 0, rest in [0, 1]")
+
+
+@dataclass(frozen=True)
+class DaggerConfig:
+    """Where a policy's closed-loop drives on the training scenes are branched and relabelled
+    by the expert (the ``dagger`` stage of ``maple train``, ``maple scenes dagger``:
+    :mod:`maple.eval.dagger`)."""
+
+    scenes: int = 0
+    """Training scenes driven (0: all of them; else the first n)."""
+    branches: int = 3
+    """Branch points per drive: the replans where the ego is farthest from the log."""
+    min_offset: float = 0.5
+    """A replan is branched only when its offset score (m: along / 4 + across + speed
+    difference (m/s) / 2 + heading (rad) x 5) reaches this."""
+    max_lateral: float = 3.0
+    """m: offsets across the logged ego's heading are clipped to this (the expert steers back
+    from within its lane's neighbourhood)."""
+    workers: int = 2
+    """Processes that drive the scenes."""
+
+    def __post_init__(self) -> None:
+        if self.scenes < 0 or self.branches < 1 or self.workers < 1:
+            raise ValueError("dagger: scenes must be >= 0, branches and workers >= 1")
 
 
 def lane_limit(scene: Scene, xy: np.ndarray) -> float:
@@ -129,5 +155,58 @@ def recovery_windows(scenes: Sequence[Scene], attempts: Sequence[int], cfg: Reco
     return out
 
 
-__all__ = ["RecoveryConfig", "draw_perturbation", "lane_limit", "recovery_windows",
-           "safe_windows"]
+WINDOWS_FILE = "windows.json"
+"""The index of a folder of extra windows: ``{"windows": {file name: [window starts]}, ...}``."""
+
+
+def write_windows(folder: str | Path, windows: Sequence[tuple[Scene, Sequence[int]]],
+                  meta: dict | None = None) -> Path:
+    """Writes ``(scene, window starts)`` pairs as scene files (``json.gz``) and their index
+    :data:`WINDOWS_FILE` in ``folder`` (each file written to a temporary name and renamed, the
+    index last); returns the index's path."""
+    from maple.fileio import atomic_write_text
+    from maple.scene.io import save_scene
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    index = {}
+    for k, (sc, starts) in enumerate(windows):
+        safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in sc.meta.scene_id)
+        name = f"{k:05d}-{safe}.json.gz"
+        save_scene(sc, folder / name)
+        index[name] = [int(t) for t in starts]
+    path = folder / WINDOWS_FILE
+    atomic_write_text(path, json.dumps({**(meta or {}), "windows": index}, indent=1))
+    return path
+
+
+def read_windows(folder: str | Path, field: str = "extra_windows"
+                 ) -> list[tuple[Scene, list[int]]]:
+    """The ``(scene, window starts)`` pairs of a folder :func:`write_windows` wrote; a missing
+    or malformed index or scene file is refused naming it and ``field``."""
+    from maple.errors import MapleInputError
+    from maple.scene.io import load_scene
+
+    path = Path(folder) / WINDOWS_FILE
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise MapleInputError(f"no {WINDOWS_FILE} here (write one with `maple scenes dagger`)",
+                              source=path, field=field) from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise MapleInputError(f"not a readable {WINDOWS_FILE} ({err})", source=path,
+                              field=field) from None
+    wins = doc.get("windows") if isinstance(doc, dict) else None
+    if not isinstance(wins, dict):
+        raise MapleInputError("no 'windows' mapping", source=path, field=field)
+    out = []
+    for name, starts in sorted(wins.items()):
+        if not (isinstance(starts, list) and all(isinstance(t, int) for t in starts)):
+            raise MapleInputError(f"windows[{name!r}] must be a list of steps", source=path,
+                                  field=field)
+        out.append((load_scene(Path(folder) / name), list(starts)))
+    return out
+
+
+__all__ = ["DaggerConfig", "RecoveryConfig", "WINDOWS_FILE", "draw_perturbation", "lane_limit",
+           "read_windows", "recovery_windows", "safe_windows", "write_windows"]

@@ -179,7 +179,7 @@ class MaplePolicy:
                         imagine: bool = False) -> MaplePolicy:
         """A policy from a checkpoint (``model.json`` of a run, any stage checkpoint or a run
         folder); ``trust_config``: see :func:`maple.train.trainer.load_model`."""
-        from maple.train.trainer import load_model
+        from maple.train.runconfig import load_model
 
         model, cfg = load_model(path, device=device, trust_config=trust_config)
         return cls(model, cfg.sample, ego_mode=ego_mode, imagine=imagine)

@@ -208,7 +208,8 @@ def _run(job: tuple[Route, bool]) -> RouteOutcome:
                           for k, v in state.items() if k != "events"})
 
     result = run_route(scene, policy, agents=spec.agents, replan_hz=spec.replan_hz,
-                       on_step=on_step, route_end_step=route.route_end_step)
+                       on_step=on_step, route_end_step=route.route_end_step,
+                       max_steps=route.max_steps)
     record = to_record(route.route_id, result, np.asarray(progress))
     scores = route_scores(record)
     imagined = div = None

@@ -100,6 +100,8 @@ class Route:
     route_id: str
     load: Callable[[], Scene]
     route_end_step: int | None = None
+    max_steps: int | None = None
+    """Drive at most this many steps after the start (None: to the scene's end)."""
 
 
 def _generated(scenario_type: str, seed: int) -> Route:

@@ -90,6 +90,10 @@ class LossConfig:
     the paper: the VAE's decoder is trained on posterior latents, which see the logged future,
     and a prior mean decoded after SFT alone was barely better than constant velocity (ADE
     1.55 vs 1.70 m, posterior 0.95 m). 0: off, the paper's form."""
+    sft_ego_weight: float = 1.0
+    """SFT: factor on the ego's planning terms (its plan and its prior-mean plan) against the
+    reactive agents' (Eq. sft_loss sums them with weight 1: the ego is then 1 of 1 + N_R
+    planned agents, though its plan is the only one driven)."""
     sft_scorer_weight: float = 1.0
     """SFT: cross-entropy of the ego mode scorer towards the ego mode whose decoded plan is
     closest to the logged future, at every supervised frame (not in the paper's Eq. sft_loss,

@@ -375,7 +375,8 @@ class PlannerPool(nn.Module):
                 generator: torch.Generator | None = None, pos_scale: float = 32.0,
                 z_given: Tensor | None = None, sample: bool = True,
                 base: Tensor | None = None, need_logp: bool = False,
-                gru: GRUWeights | None = None, ego_mode: Tensor | None = None) -> PoolOutput:
+                gru: GRUWeights | None = None, ego_mode: Tensor | None = None,
+                sample_rows: Tensor | None = None) -> PoolOutput:
         """``h`` (N, Nc, D) tokens of the controlled slots (slot 0 the ego); ``rows`` their
         planners (:meth:`rows`); ``target`` (N, Nc, W, 2) ground-truth waypoints in each
         agent's frame (for the posterior) with ``target_valid`` (N, Nc, W); ``z_given`` (N, Nc,
@@ -385,7 +386,9 @@ class PlannerPool(nn.Module):
         constant velocity); the decoder predicts the residual to it, and the posterior sees
         the target's residual. ``need_logp``: compute the prior log-density of the latents.
         ``gru``: :meth:`gru_weights`, computed once per rollout by the caller (else here).
-        ``ego_mode`` (N,): the ego's mode, when ``rows`` decode only the followed one."""
+        ``ego_mode`` (N,): the ego's mode, when ``rows`` decode only the followed one.
+        ``sample_rows`` (N, Nc) bool: with ``latent="prior_sample"``, the slots that draw
+        their latent (the others take their prior mean)."""
         N, Nc, D = h.shape
         L = self.L
         hf = h.reshape(N * Nc, D)
@@ -410,6 +413,8 @@ class PlannerPool(nn.Module):
                 z = mu_q
         elif latent == "prior_sample":
             eps = torch.randn(mu_p.shape, generator=generator, device=h.device, dtype=h.dtype)
+            if sample_rows is not None:
+                eps = eps * sample_rows.reshape(N * Nc, 1).to(eps.dtype)
             z = (mu_p + eps * ls_p.exp()).detach()
         elif latent == "prior_mean":
             z = mu_p

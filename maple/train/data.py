@@ -26,7 +26,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from maple.data.config import SampleConfig
 from maple.data.dataset import Batch, SceneWindowDataset, collate
-from maple.data.recovery import RecoveryConfig, recovery_windows
+from maple.data.recovery import DaggerConfig, RecoveryConfig, read_windows, recovery_windows
 from maple.errors import MapleInputError
 from maple.scene.generator import generate_scenes, list_scenario_types
 from maple.train.distributed import DistInfo
@@ -70,6 +70,12 @@ class DataConfig:
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     """Generator: recovery windows, the ego's state at a window start perturbed and the
     expert's drive from there as the target (:mod:`maple.data.recovery`; off by default)."""
+    dagger: DaggerConfig = field(default_factory=DaggerConfig)
+    """The DAgger stage's drives (``dagger.steps`` > 0): which training scenes, how many
+    branch points per drive (:mod:`maple.eval.dagger`)."""
+    extra_windows: tuple[str, ...] = ()
+    """Folders of extra training windows (scene files and their ``windows.json``), e.g. the
+    DAgger windows ``maple scenes dagger`` writes: added to the training set as they are."""
 
     def __post_init__(self) -> None:
         if self.scenes < 1 or self.eval_scenes < 0 or self.batch_size < 1:
@@ -105,7 +111,8 @@ def load_scenes(source: str, n: int, seed: int, cfg: DataConfig,
 def build_datasets(cfg: DataConfig, sample: SampleConfig
                    ) -> tuple[SceneWindowDataset, SceneWindowDataset | None]:
     """The training and held-out window datasets (the training set with its recovery
-    windows, :mod:`maple.data.recovery`, when ``cfg.recovery.per_scene`` > 0)."""
+    windows, :mod:`maple.data.recovery`, when ``cfg.recovery.per_scene`` > 0, and the windows
+    of ``cfg.extra_windows``, e.g. DAgger's, :mod:`maple.eval.dagger`)."""
     pairs = load_scenes(cfg.source, cfg.scenes, cfg.seed, cfg, with_attempts=True)
     scenes = [sc for sc, _ in pairs]
     extra = []
@@ -113,8 +120,11 @@ def build_datasets(cfg: DataConfig, sample: SampleConfig
         extra = recovery_windows(scenes, [a for _, a in pairs], cfg.recovery, sample,
                                  seed=cfg.seed, window_step=cfg.window_step,
                                  duration_s=cfg.duration_s)
+    for folder in cfg.extra_windows:
+        extra = extra + read_windows(folder, field="data.extra_windows")
     train = SceneWindowDataset(scenes, sample, window_step=cfg.window_step,
                                random_rate=cfg.random_rate, seed=cfg.seed, extra=extra)
+    train.attempts = [a for _, a in pairs]  # the generator's draw of each scene (DAgger)
     held = None
     if cfg.eval_scenes > 0 or cfg.eval_source != "generator":
         held = SceneWindowDataset(load_scenes(cfg.eval_source, cfg.eval_scenes, cfg.eval_seed,

@@ -73,6 +73,12 @@ class StageConfig:
     (`planner`). Without `mode` the ego follows its navigation command's mode in RL, as
     `maple eval` drives it by default (`--ego-mode command`); with it RL samples the mode
     scorer, which `maple eval --ego-mode scorer` then follows (the paper's form)."""
+    rl_sample_reactive: bool = False
+    """GRPO: the reactive agents draw their planner latents too (the paper: every controlled
+    agent's action is sampled). False: within a group only the ego's latent is drawn and the
+    reactive agents follow their prior means, so that the group's returns differ by the ego's
+    actions, not by the other agents' sampling noise (their planner choices are still drawn
+    when ``planner`` is an action)."""
     rl_ego_advantage: bool = True
     """GRPO: the ego's actions (its planner latent and mode) get their own advantage, from
     the group-centred ego return G + r^e (``RewardTerms.ego_total``), and the reactive agents'
@@ -310,11 +316,12 @@ def sft_step(
     R = trace.horizon + 1
     bg = motion_terms(trace, batch, slice(Nc, None), range(R), loss_cfg)
     terms.update({k.replace("mot", "bg_mot", 1): v for k, v in bg.items()})
-    loss = terms.get("plan_ego", 0.0) + terms.get("plan_react", 0.0)
+    we = loss_cfg.sft_ego_weight
+    loss = we * terms.get("plan_ego", 0.0) + terms.get("plan_react", 0.0)
     loss = loss + loss_cfg.sft_bg_motion_weight * terms.get("bg_mot", 0.0)
     if prior:
         w = loss_cfg.sft_prior_plan_weight
-        loss = loss + w * (terms.get("prior_ego", 0.0) + terms.get("prior_react", 0.0))
+        loss = loss + w * (we * terms.get("prior_ego", 0.0) + terms.get("prior_react", 0.0))
     if cfg.sft_state_weight > 0:
         st = state_terms(model, trace, batch, loss_cfg)
         terms.update(st)
@@ -376,6 +383,7 @@ def rl_rollout(
         ego_modes="followed",
         context=context,
         aux=False,
+        sample_reactive=cfg.rl_sample_reactive,
     )
 
 

@@ -1,7 +1,9 @@
-"""``maple train``: the run configuration and the stage sequence pretrain -> sft -> rl.
+"""``maple train``: the stage sequence pretrain -> sft -> (dagger) -> rl of a run
+(:mod:`maple.train.runconfig`: the run configuration and loading a checkpoint).
 
 Layout of a run folder ``<out_dir>/<name>/``: one folder per stage (``pretrain/``, ``sft/``,
-``rl/``) with its checkpoints (``step_<n>.json`` + ``step_<n>.<hash>.safetensors``, see
+``dagger/`` (with ``windows/``, the DAgger windows it trained on), ``rl/``) with its
+checkpoints (``step_<n>.json`` + ``step_<n>.<hash>.safetensors``, see
 :mod:`maple.train.checkpoint`) and ``metrics.jsonl``; ``model.json`` + its tensor file: the
 newest finished stage's weights with the full run config (what ``maple eval`` and
 ``maple-workbench`` load, given the file or the run folder); ``eval.json``: the held-out
@@ -15,89 +17,40 @@ import copy
 import json
 import logging
 import os
-from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
 
 import torch
 
-from maple.configio import config_from_dict, config_to_dict, load_config
-from maple.data.config import SampleConfig
+from maple.configio import config_to_dict
 from maple.errors import MapleInputError
 from maple.fileio import atomic_write_text
-from maple.losses import LossConfig
-from maple.model import MapleModel, ModelConfig
-from maple.rewards import RewardConfig
 from maple.train.checkpoint import (
     Checkpoint,
     apply_model_state,
-    check_model_state,
-    list_checkpoints,
     load_checkpoint,
     load_newest_good,
-    read_checkpoint_meta,
-    resolve_checkpoint,
     save_checkpoint,
 )
-from maple.train.data import DataConfig, batch_stream, build_datasets, eval_batches
+from maple.train.data import batch_stream, build_datasets, eval_batches
 from maple.train.distributed import DistInfo, StageCall, init_distributed, shutdown
 from maple.train.evaluate import open_loop, rollout_eval
 from maple.train.hooks import ObserverList, wants_trace
-from maple.train.loop import LoopConfig, StepOutput, run_loop, seed_everything
-from maple.train.stages import StageConfig, pretrain_step, rl_step, sft_step
-from maple.train.trust import check_untrusted_config
+from maple.train.loop import StepOutput, run_loop, seed_everything
+from maple.train.runconfig import (  # noqa: F401  (re-exported: the names users import)
+    _EARLIER_DEFAULTS,
+    STAGES,
+    Stage,
+    TrainConfig,
+    _stored_config,
+    build_model,
+    find_checkpoint,
+    load_model,
+    load_train_config,
+    upgrade_config,
+)
+from maple.train.stages import pretrain_step, rl_step, sft_step
 
 logger = logging.getLogger(__name__)
-
-STAGES = ("pretrain", "sft", "rl")
-Stage = Literal["pretrain", "sft", "rl", "all"]
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """A whole training run (``configs/*.toml``; every field can be set with ``--set``)."""
-
-    name: str = "run"
-    """Run name: the run folder is <out_dir>/<name>."""
-    out_dir: str = "runs"
-    """Folder that holds the run folders."""
-    device: str = "auto"
-    """'auto' (CUDA when available), 'cpu' or 'cuda'."""
-    threads: int = 0
-    """torch CPU threads (0: torch's default)."""
-    trace_every: int = 10
-    """Hand a rollout trace to the observers every n-th step (0: never)."""
-    eval_limit: int = 256
-    """Held-out windows evaluated after each stage (0: no evaluation)."""
-    data: DataConfig = field(default_factory=DataConfig)
-    sample: SampleConfig = field(default_factory=SampleConfig)
-    model: ModelConfig = field(default_factory=ModelConfig)
-    loss: LossConfig = field(default_factory=LossConfig)
-    reward: RewardConfig = field(default_factory=RewardConfig)
-    stage: StageConfig = field(default_factory=StageConfig)
-    pretrain: LoopConfig = field(default_factory=lambda: LoopConfig(steps=200))
-    sft: LoopConfig = field(default_factory=lambda: LoopConfig(steps=400))
-    rl: LoopConfig = field(default_factory=lambda: LoopConfig(steps=100, lr=1e-4))
-
-    def __post_init__(self) -> None:
-        name = self.name
-        if (not name or name in (".", "..") or any(c in name for c in "/\\\0")
-                or len(name) > MAX_NAME_CHARS):
-            raise MapleInputError(
-                f"must be a single folder name (no '/', '\\', NUL, not '.' or '..', at most "
-                f"{MAX_NAME_CHARS} characters), got {name[:80]!r}", field="name")
-        if not self.out_dir or "\0" in self.out_dir:
-            raise MapleInputError(f"must be a folder path, got {self.out_dir[:80]!r}",
-                                  field="out_dir")
-
-    @property
-    def run_dir(self) -> Path:
-        return Path(self.out_dir) / self.name
-
-
-MAX_NAME_CHARS = 200
-
 
 def check_run_dir(cfg: TrainConfig) -> Path:
     """Create the run folder ``<out_dir>/<name>`` once every part is checked: an existing
@@ -118,75 +71,6 @@ def check_run_dir(cfg: TrainConfig) -> Path:
         raise MapleInputError(f"cannot create the run folder ({e.strerror or e})", source=run,
                               field="out_dir") from None
     return run
-
-
-def load_train_config(path: str | Path | None, overrides: Sequence[str] = ()) -> TrainConfig:
-    """The run config of a TOML file (None: the defaults) with ``--set`` overrides."""
-    return load_config(TrainConfig, path, overrides)
-
-
-def build_model(cfg: TrainConfig) -> MapleModel:
-    return MapleModel(cfg.model, cfg.sample)
-
-
-# Options added after checkpoints were written: a stored config without the key was trained
-# with the value given here (the privileged inputs before issue 11), not with today's default.
-_EARLIER_DEFAULTS = {"model": {"behavior_input": True, "light_input": True,
-                               "speed_limit_input": False, "ego_anchor": "cv"},
-                     "sample": {"route_source": "driven"}}
-
-
-def upgrade_config(raw: dict) -> dict:
-    """A checkpoint's stored run config with the options it predates set to what it was
-    trained with (:data:`_EARLIER_DEFAULTS`); a new dict, ``raw`` is left alone."""
-    out = dict(raw)
-    for section, keys in _EARLIER_DEFAULTS.items():
-        sec = out.get(section)
-        if isinstance(sec, dict):
-            out[section] = {**{k: v for k, v in keys.items() if k not in sec}, **sec}
-        elif sec is None and section == "sample":
-            out[section] = dict(keys)
-    return out
-
-
-def load_model(path: str | Path, device: str | torch.device = "cpu", *,
-               trust_config: bool = False) -> tuple[MapleModel, TrainConfig]:
-    """A model and its run config from a checkpoint: ``model.json``, any stage checkpoint, or a
-    folder (:func:`find_checkpoint`); the checkpoint carries its own config, so no other file is
-    needed. Unless ``trust_config``, a config beyond the limits of :mod:`maple.train.trust` is
-    refused before anything is built or the tensors are read."""
-    json_path = find_checkpoint(path)
-    raw = read_checkpoint_meta(json_path).get("config")
-    cfg = _stored_config(raw, json_path)
-    if not trust_config:
-        check_untrusted_config(cfg, json_path)
-    ckpt = load_checkpoint(json_path)
-    if ckpt.meta.get("config") != raw:
-        raise MapleInputError("the checkpoint changed while it was being loaded", source=json_path)
-    if not cfg.model.qwen_path:  # names and shapes first, on the meta device (no memory)
-        with torch.device("meta"):
-            check_model_state(build_model(cfg), ckpt.model_state, json_path)
-    model = build_model(cfg)
-    apply_model_state(model, ckpt.model_state, source=json_path)
-    return model.to(device).eval(), cfg
-
-
-def _stored_config(raw: object, source: Path) -> TrainConfig:
-    if not isinstance(raw, dict) or "model" not in raw:
-        raise MapleInputError("checkpoint has no run config (meta.config)", source=source)
-    return config_from_dict(TrainConfig, upgrade_config(raw), source=f"{source}: meta.config")
-
-
-def find_checkpoint(path: str | Path) -> Path:
-    """The checkpoint JSON ``path`` names: a checkpoint's stem, JSON or tensor file; a run
-    folder (its ``model.json``, else the newest good checkpoint of its last stage folder with
-    one); a stage folder (its newest good checkpoint)."""
-    path = Path(path)
-    if path.is_dir() and not (path / "model.json").is_file() and not list_checkpoints(path):
-        for st in reversed(STAGES):
-            if list_checkpoints(path / st):
-                return resolve_checkpoint(path / st)
-    return resolve_checkpoint(path)
 
 
 def _detached(fn):
@@ -211,7 +95,7 @@ def _stage_fn(stage: str, cfg: TrainConfig, ref_model=None, rank: int = 0,
         # through the loop's TrainStep (model here) so that a DDP wrapper sees the forward pass
         if stage == "pretrain":
             loss, terms, trace = model(StageCall(_detached(pretrain_step)), batch, lc, sc)
-        elif stage == "sft":
+        elif stage in ("sft", "dagger"):
             loss, terms, trace = model(StageCall(_detached(sft_step)), batch, lc, sc)
         else:
             replay = old = None
@@ -269,14 +153,18 @@ def train(cfg: TrainConfig, stage: Stage = "all", *, resume: bool = False,
     from (default: the previous stage's weights in the run folder, if any). Returns a summary
     with the final checkpoint and the held-out evaluation of every stage run."""
     if stage not in (*STAGES, "all"):
-        raise MapleInputError(f"unknown stage {stage!r} (valid: pretrain, sft, rl, all)",
+        raise MapleInputError(f"unknown stage {stage!r} (valid: pretrain, sft, dagger, rl, "
+                              "all)", field="--stage")
+    if stage == "dagger" and cfg.dagger.steps <= 0:
+        raise MapleInputError("the dagger stage has no steps: set dagger.steps",
                               field="--stage")
     run = check_run_dir(cfg)  # before anything is written
     own_dist = dist is None
     dist = dist or init_distributed(cfg.device)
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
-    todo = list(STAGES) if stage == "all" else [stage]
+    todo = ([st for st in STAGES if st != "dagger" or cfg.dagger.steps > 0] if stage == "all"
+            else [stage])
     summary: dict = {"run_dir": str(run), "stages": {}}
     try:
         train_ds, held = build_datasets(cfg.data, cfg.sample)
@@ -307,7 +195,10 @@ def train(cfg: TrainConfig, stage: Stage = "all", *, resume: bool = False,
 
                 loop_cfg = replace(loop_cfg, ddp_find_unused=True)  # heads idle in a stage
             repeat = cfg.stage.rl_inner_iters if st == "rl" else 1
-            batches = batch_stream(train_ds, cfg.data.batch_size, cfg.data.seed, dist, repeat,
+            stage_ds = train_ds
+            if st == "dagger":  # the policy as it stands drives; its drifts join the data
+                stage_ds = train_ds.with_extra(_dagger_windows(cfg, run, train_ds, dist, start))
+            batches = batch_stream(stage_ds, cfg.data.batch_size, cfg.data.seed, dist, repeat,
                                    workers=cfg.data.loader_workers, prefetch=cfg.data.prefetch,
                                    pin_memory=dist.device.type == "cuda")
             res = run_loop(loop_cfg, model, _stage_fn(st, cfg, ref, dist.rank, dist.device),
@@ -327,6 +218,46 @@ def train(cfg: TrainConfig, stage: Stage = "all", *, resume: bool = False,
     finally:
         if own_dist:
             shutdown(dist)
+
+
+def _dagger_windows(cfg: TrainConfig, run: Path, train_ds, dist: DistInfo,
+                    start: Checkpoint | None) -> list:
+    """The DAgger stage's windows (:mod:`maple.eval.dagger`): the policy of checkpoint
+    ``start`` (the SFT stage's) driven on the training scenes, branched and relabelled by the
+    expert, written once to ``<run>/dagger/windows/`` (a resumed run reads them back). The
+    main rank collects; the others wait for it."""
+    from maple.data.recovery import WINDOWS_FILE, read_windows, write_windows
+
+    folder = run / "dagger" / "windows"
+    if start is None:
+        raise MapleInputError("the dagger stage needs a trained policy: run sft first (or "
+                              "give --init)", field="--stage")
+    if cfg.data.source != "generator":
+        raise MapleInputError("the dagger stage needs generated training scenes (the "
+                              "generator's expert labels the drives)", field="data.source")
+    if dist.is_main and not (folder / WINDOWS_FILE).is_file():
+        from maple.eval.dagger import dagger_windows
+
+        n = train_ds.num_base
+        logger.info("dagger: driving %s in closed loop on %d training scenes", start.path, n)
+        done = [0]
+
+        def progress(_outcome) -> None:
+            done[0] += 1
+            if done[0] % 50 == 0 or done[0] == n:
+                logger.info("dagger: %d / %d drives", done[0], n)
+
+        wins = dagger_windows(str(start.path), train_ds.scenes[:n], train_ds.attempts,
+                              cfg.data.dagger, cfg.sample, duration_s=cfg.data.duration_s,
+                              trust_config=True, progress=progress)
+        write_windows(folder, wins, {"checkpoint": str(start.path)})
+        logger.info("dagger: %d windows from %d drives -> %s",
+                    sum(len(w) for _, w in wins), n, folder)
+    if dist.world_size > 1:
+        from maple.train.distributed import barrier
+
+        barrier(dist)
+    return read_windows(folder, field="dagger")
 
 
 def _previous(run: Path, stage: str) -> Checkpoint | None:

@@ -98,10 +98,15 @@ def test_rl_terms_and_replay(tiny_batch):
     parts = {p: rl_logp(trace, SC.rl_actions, p) for p in ("all", "ego", "others")}
     torch.testing.assert_close(parts["all"], parts["ego"] + parts["others"])
     torch.testing.assert_close(parts["ego"], trace.logp_ego)
+    # by default only the ego draws its latent: the reactive agents follow their prior means
+    assert not SC.rl_sample_reactive
+    torch.testing.assert_close(trace.latents[:, 1:], trace.mu_p[:, 1:])
+    assert (trace.latents[:, 0] != trace.mu_p[:, 0]).any()
     # replaying the same actions under the same parameters gives the same log-probabilities
     with torch.no_grad():
         again = rollout(model, tiny_batch, policy="sample", group_size=3,
-                        select_planners=True, replay=trace.detach(), rewards=False)
+                        select_planners=True, replay=trace.detach(), rewards=False,
+                        sample_reactive=SC.rl_sample_reactive)
     a = rl_logp(again, SC.rl_actions)
     b = rl_logp(trace, SC.rl_actions).detach()
     assert torch.allclose(a, b, atol=1e-3, rtol=1e-5)
