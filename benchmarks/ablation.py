@@ -1,20 +1,29 @@
-"""The paper's ablation rows that apply at this scale, trained and evaluated in closed loop:
+"""The ablation rows that apply at this scale, trained and evaluated in closed loop:
 
     .venv/bin/python benchmarks/ablation.py [--out runs/ablation] [--config configs/cpu.toml]
         [--suite b2d-lite] [--limit N] [--workers 2] [--set KEY=VALUE ...] [--rows a,b,...]
+        [--base RUN]
 
-Rows (``--rows`` picks some by key):
+The recipe (the config, e.g. ``configs/cpu.toml``) is pretraining -> rollout SFT -> DAgger ->
+RL. Rows (``--rows`` picks some by key):
 
-- ``t1``: no rollout (T = 1), pretraining + SFT;
-- ``sft``: rollout SFT (T as in the config), pretraining + SFT;
-- ``rl``: rollout SFT + GRPO (the config's N_R reactive agents, multi-planner, diversity on),
-  from ``sft``'s checkpoint;
-- ``single``: one behaviour planner for every reactive agent, SFT + RL;
-- ``nodiv``: RL without the diversity reward (``reward.w_diversity = 0``: G + r), from
-  ``sft``'s checkpoint;
-- ``g``: RL with the global reward alone (``w_vehicle = w_diversity = 0``), from ``sft``'s
-  checkpoint (with ``nodiv`` and ``rl``: the reward terms switched on in turn, G, + r, + D);
-- ``nr0`` / ``nr2``: 0 or 2 reactive agents, SFT + RL.
+- ``sft``, ``dagger``, ``rl``: the recipe's own checkpoints after SFT, after the DAgger stage
+  and after RL (one run, ``base``; ``--base RUN`` takes an existing run folder of the recipe
+  instead of training it);
+- ``t1``: no rollout (T = 1), through the DAgger stage (against ``dagger``);
+- ``norecovery``: no recovery windows, through the DAgger stage (against ``dagger``);
+- ``cvanchor``: the ego planner anchored on constant velocity instead of its route, through
+  the DAgger stage (against ``dagger``);
+- ``nolimits``: no speed limits on the map and route tokens, through the DAgger stage (against
+  ``dagger``);
+- ``g``: RL with the global reward alone (``w_vehicle = w_diversity = 0``), ``nodiv``: RL
+  without the diversity reward (G + r), ``paperrl``: RL in the paper's form (one advantage of
+  the total return for every action, every agent's latent and the ego mode sampled, no
+  DS-priced ego terms): each from ``dagger``'s checkpoint (against ``rl``: the reward terms
+  switched on in turn, G, + r, + D);
+- ``single``: one behaviour planner for every reactive agent, the whole recipe (against
+  ``rl``);
+- ``nr0`` / ``nr2``: 0 or 2 reactive agents, the whole recipe (against ``rl``).
 
 Every row runs the real entry points (``maple train`` then ``maple eval``) in subprocesses,
 with the config plus the row's overrides plus ``--set`` (for budgets: ``--set sft.steps=1500``).
@@ -32,17 +41,31 @@ import sys
 from pathlib import Path
 
 BIN = Path(sys.executable).parent
+PAPER_RL = ["stage.rl_ego_advantage=false", "stage.rl_sample_reactive=true",
+            'stage.rl_actions=["latent", "mode", "planner"]', "reward.ego_collision_cost=0",
+            "reward.red_light_cost=0", "reward.stop_sign_cost=0", "reward.excuse_waiting=false"]
 ROWS: dict[str, tuple[str, list[str], str]] = {
-    # key: (label, overrides, what is trained)
-    "t1": ("no rollout (T = 1), SFT", ["sample.horizon=1"], "sft"),
-    "sft": ("rollout SFT", [], "sft"),
-    "rl": ("rollout SFT + RL", [], "rl-from-sft"),
-    "single": ("single planner, SFT + RL", ["model.num_planners=1"], "rl"),
-    "g": ("SFT + RL, global reward G only", ["reward.w_vehicle=0", "reward.w_diversity=0"],
-          "rl-from-sft"),
-    "nodiv": ("SFT + RL, G + r (no diversity reward)", ["reward.w_diversity=0"], "rl-from-sft"),
-    "nr0": ("0 reactive agents, SFT + RL", ["sample.num_reactive=0"], "rl"),
-    "nr2": ("2 reactive agents, SFT + RL", ["sample.num_reactive=2"], "rl"),
+    # key: (label, overrides, what is trained: a stage of the base run, "through-dagger",
+    # "all" (the whole recipe) or "rl-from-dagger")
+    "sft": ("rollout SFT", [], "base:sft"),
+    "dagger": ("rollout SFT + DAgger", [], "base:dagger"),
+    "rl": ("rollout SFT + DAgger + RL (the recipe)", [], "base:rl"),
+    "t1": ("no rollout (T = 1), SFT + DAgger", ["sample.horizon=1"], "through-dagger"),
+    "norecovery": ("no recovery windows, SFT + DAgger", ["data.recovery.per_scene=0"],
+                   "through-dagger"),
+    "cvanchor": ("ego anchored on constant velocity, SFT + DAgger", ['model.ego_anchor="cv"'],
+                 "through-dagger"),
+    "nolimits": ("no speed limits in the input, SFT + DAgger",
+                 ["model.speed_limit_input=false"], "through-dagger"),
+    "g": ("RL with the global reward G only", ["reward.w_vehicle=0", "reward.w_diversity=0"],
+          "rl-from-dagger"),
+    "nodiv": ("RL with G + r (no diversity reward)", ["reward.w_diversity=0"],
+              "rl-from-dagger"),
+    "paperrl": ("RL in the paper's form (one advantage, all actions sampled, no DS terms)",
+                PAPER_RL, "rl-from-dagger"),
+    "single": ("single planner, the recipe", ["model.num_planners=1"], "all"),
+    "nr0": ("0 reactive agents, the recipe", ["sample.num_reactive=0"], "all"),
+    "nr2": ("2 reactive agents, the recipe", ["sample.num_reactive=2"], "all"),
 }
 
 
@@ -63,6 +86,13 @@ def train(out: Path, name: str, config: str, sets: list[str], stage: str,
         cmd += ["--init", init]
     run(cmd)
     return json.loads((out / name / "summary.json").read_text())
+
+
+def _stage_checkpoint(folder: Path) -> Path:
+    """The newest good checkpoint of a stage folder."""
+    from maple.train.checkpoint import resolve_checkpoint
+
+    return resolve_checkpoint(folder)
 
 
 def _write(out: Path, args: argparse.Namespace, ckpts: dict, table: dict) -> str:
@@ -88,6 +118,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--set", dest="sets", action="append", default=[])
     ap.add_argument("--rows", default=",".join(ROWS))
+    ap.add_argument("--base", default=None, help="an existing run folder of the recipe (its "
+                    "sft / dagger / rl checkpoints) instead of training one")
     args = ap.parse_args()
     keys = [k for k in args.rows.split(",") if k]
     bad = [k for k in keys if k not in ROWS]
@@ -97,21 +129,27 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     ckpts: dict[str, str] = {}
     table: dict[str, dict] = {}
+
+    def base_run() -> Path:  # the recipe's own run: the sft / dagger / rl rows, RL's start
+        if args.base:
+            return Path(args.base).resolve()
+        train(out, "base", args.config, args.sets, "all")
+        return out / "base"
+
     for key in keys:  # each row trained, evaluated and written before the next one starts
         label, over, what = ROWS[key]
         sets = [*args.sets, *over]
-        if what == "sft":
-            s = train(out, key, args.config, sets, "pretrain")
-            s = train(out, key, args.config, sets, "sft")
-            ckpts[key] = s["checkpoint"]
-        elif what == "rl":
-            s = train(out, key, args.config, sets, "all")
-            ckpts[key] = s["checkpoint"]
-        else:  # RL from the plain rollout-SFT checkpoint
-            base = train(out, "sft", args.config, args.sets, "pretrain")
-            base = train(out, "sft", args.config, args.sets, "sft")
-            s = train(out, key, args.config, sets, "rl", init=base["checkpoint"])
-            ckpts[key] = s["checkpoint"]
+        if what.startswith("base:"):
+            ckpts[key] = str(_stage_checkpoint(base_run() / what.split(":")[1]))
+        elif what == "through-dagger":
+            for st in ("pretrain", "sft", "dagger"):
+                train(out, key, args.config, sets, st)
+            ckpts[key] = str(_stage_checkpoint(out / key / "dagger"))
+        elif what == "all":
+            ckpts[key] = train(out, key, args.config, sets, "all")["checkpoint"]
+        else:  # RL from the recipe's DAgger checkpoint
+            start = _stage_checkpoint(base_run() / "dagger")
+            ckpts[key] = train(out, key, args.config, sets, "rl", init=str(start))["checkpoint"]
         ev = out / "eval" / key
         if not (ev / "results.json").exists():  # an interrupted ablation keeps finished rows
             cmd = [str(BIN / "maple"), "eval", "--checkpoint", ckpts[key], "--suite", args.suite,

@@ -144,18 +144,43 @@ def test_cli_all_stages_leave_a_loadable_checkpoint(tmp_path):
     assert load_checkpoint(run / "model.json").meta["stage"] == "rl"
 
 
-def _to_toml(d: dict) -> str:
-    """Run configs are one level deep: scalars, then one table per section."""
+def _to_toml(d: dict, prefix: str = "") -> str:
+    """Scalars first, then one table per section (nested sections as [a.b])."""
     out = [f"{k} = {json.dumps(v)}" for k, v in d.items()
            if not isinstance(v, dict) and v is not None]
     for k, v in d.items():
         if isinstance(v, dict):
-            out.append(f"[{k}]")
-            out += [f"{kk} = {json.dumps(vv)}" for kk, vv in v.items() if vv is not None]
+            out.append(f"[{prefix}{k}]")
+            out.append(_to_toml(v, f"{prefix}{k}."))
     return "\n".join(out) + "\n"
 
 
-@pytest.mark.parametrize("name", ["tiny", "cpu", "paper"])
+def test_the_dagger_stage_trains_on_the_policys_drifts(tmp_path, monkeypatch):
+    """pretrain -> sft -> dagger -> rl: the dagger stage drives the SFT checkpoint in closed
+    loop on the training scenes, writes the branched windows it trains on (relabelled by the
+    expert) and rl starts from its weights; a resumed run reads the windows back."""
+    from maple.data.recovery import DaggerConfig, read_windows
+
+    for var in TORCHRUN_VARS:
+        monkeypatch.delenv(var, raising=False)
+    cfg = tiny_config(tmp_path)
+    cfg = replace(cfg, dagger=replace(cfg.sft, steps=2),
+                  data=replace(cfg.data, dagger=DaggerConfig(scenes=1, branches=2,
+                                                             min_offset=0.0, workers=1)))
+    out = train(cfg, "all")
+    assert list(out["stages"]) == ["pretrain", "sft", "dagger", "rl"]
+    wins = read_windows(cfg.run_dir / "dagger" / "windows")
+    assert 1 <= len(wins) <= 2
+    sft_ckpt = out["stages"]["sft"]["checkpoint"]
+    doc = json.loads((cfg.run_dir / "dagger" / "windows" / "windows.json").read_text())
+    assert doc["checkpoint"] == sft_ckpt
+    for sc, starts in wins:  # branched from a training scene, where the policy had the ego
+        assert sc.meta.scenario_type in cfg.data.types and len(starts) == 1
+    assert len(read_metrics(cfg.run_dir / "dagger" / "metrics.jsonl")) >= 2
+    assert load_checkpoint(cfg.run_dir / "model.json").meta["stage"] == "rl"
+
+
+@pytest.mark.parametrize("name", ["tiny", "cpu", "cpu-long", "paper"])
 def test_shipped_presets_load_with_the_paper_inputs(name):
     """Every preset parses; none turns on a privileged input (issue 11)."""
     from maple.train.trainer import load_train_config
@@ -163,5 +188,28 @@ def test_shipped_presets_load_with_the_paper_inputs(name):
     cfg = load_train_config(str(ROOT_CONFIGS / f"{name}.toml"))
     assert cfg.sample.route_source == "lanes"
     assert not cfg.model.behavior_input and not cfg.model.light_input
-    if name == "cpu":
+    if name in ("cpu", "cpu-long"):
         assert cfg.model.ego_history == "current" and cfg.sample.num_reactive == 8
+        assert cfg.dagger.steps > 0 and cfg.data.recovery.per_scene > 0
+
+
+@pytest.mark.slow
+def test_a_seeded_run_is_deterministic(tmp_path, monkeypatch):
+    """The same config and seed twice (scene generation in worker processes, recovery windows,
+    batches built in a DataLoader worker, every stage): the same weights, bit for bit."""
+    from maple.data.recovery import RecoveryConfig
+    from maple.train.checkpoint import read_checkpoint_meta
+
+    for var in TORCHRUN_VARS:
+        monkeypatch.delenv(var, raising=False)
+    runs = []
+    for k in range(2):
+        cfg = tiny_config(tmp_path / f"r{k}")
+        cfg = replace(cfg, data=replace(cfg.data, workers=2, loader_workers=1,
+                                        recovery=RecoveryConfig(per_scene=1, windows=2)))
+        train(cfg, "all")
+        runs.append(read_checkpoint_meta(cfg.run_dir / "model.json"))
+    a, b = (load_checkpoint(tmp_path / f"r{k}" / "t" / "model.json").model_state
+            for k in range(2))
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a)
