@@ -105,6 +105,9 @@ class SampleConfig:
     ego's past; pairs with ``ModelConfig.ego_history = "current"``)."""
     raster_ego_row_fraction: float = 0.75
     """Ego origin row as a fraction of the height from the top (0.75: a quarter from the bottom)."""
+    stop_memory_s: float = 10.0
+    """``Sample.ego_since_stop`` counts the seconds since the ego last stood still up to this
+    (the value when it has not in the scene so far)."""
     noise_position: float = 0.0
     """Std (metres) of Gaussian noise on the perceived positions that initialise track queries."""
     noise_yaw: float = 0.0

@@ -47,6 +47,7 @@ class Batch:
     ``ms``, ``ts`` (B, A, R) int64 (-100 where invalid, MS none = M); ``perceived`` (B, A, 6);
     ``route`` (B, Q, 2); ``ref_route`` (B, 1 + N_R, Q, 2); ``map_points`` (B, M, P, 2);
     ``map_light`` (B, M, R); ``map_speed_limit`` (B, M) and ``route_speed_limit`` (B, Q) m/s;
+    ``ego_since_stop`` (B, 1) s;
     ``raster`` (B, H, C, n, n) uint8 (None without rasters);
     ``det_boxes`` (B, H, D, 6). Per-sample scalars (``t``, ``stride``, ``waypoint_stride`` int64,
     ``yaw`` float64) are (B,); ``origin`` (B, 2) float64; strings are lists of length B and
@@ -101,6 +102,7 @@ class Batch:
     map_light: torch.Tensor
     map_speed_limit: torch.Tensor
     route_speed_limit: torch.Tensor
+    ego_since_stop: torch.Tensor
     edge_points: torch.Tensor
     edge_mask: torch.Tensor
     raster: torch.Tensor | None = None

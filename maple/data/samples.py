@@ -46,7 +46,7 @@ from maple.geometry.planar import (
     to_frame,
     wrap_angle,
 )
-from maple.scene.types import Role, Scene, TrafficStatus
+from maple.scene.types import DT, Role, Scene, TrafficStatus
 
 
 @dataclass
@@ -81,7 +81,10 @@ class Sample:
     ``map_light`` (M, R) int64 :class:`LightState` of the lane's light per rollout frame (0 =
     none/unknown); ``map_speed_limit`` (M,) float32 the lane's speed limit (m/s, 0 for
     padding); ``route_speed_limit`` (Q,) float32 the speed limit at each point of ``route``
-    (m/s, of the nearest route lane); ``edge_points`` (E, P, 2), ``edge_mask`` (E,). Map-head
+    (m/s, of the nearest route lane); ``ego_since_stop`` (1,) float32 seconds since the ego's
+    speed was last below :data:`STOPPED_SPEED` at or before t, from its past in the scene
+    (capped at ``SampleConfig.stop_memory_s``; 0 when it stands now); ``edge_points`` (E, P,
+    2), ``edge_mask`` (E,). Map-head
     targets are the
     tokens with ``map_in_raster`` (a point inside the current frame's raster window).
     Raster (None when ``render_raster`` is off): ``raster`` (H, C, n, n) uint8;
@@ -136,6 +139,7 @@ class Sample:
     map_light: np.ndarray
     map_speed_limit: np.ndarray
     route_speed_limit: np.ndarray
+    ego_since_stop: np.ndarray
     edge_points: np.ndarray
     edge_mask: np.ndarray
     raster: np.ndarray | None = None
@@ -173,7 +177,7 @@ class Sample:
             "map_right": (M, P, 2), "map_mask": (M,), "map_has_bounds": (M,),
             "map_intersection": (M,), "map_stop_sign": (M,), "map_in_raster": (M,),
             "map_lane_id": (M,), "map_type": (M,), "map_light": (M, R),
-            "map_speed_limit": (M,), "route_speed_limit": (Q,),
+            "map_speed_limit": (M,), "route_speed_limit": (Q,), "ego_since_stop": (1,),
             "edge_mask": (self.edge_points.shape[0],), "origin": (2,),
         }
         for name, shape in shapes.items():
@@ -226,11 +230,23 @@ _KINDS = {
     "future": "f", "future_valid": "b", "dyn": "f", "ms": "i", "ts": "i", "perceived": "f",
     "commands": "i", "route": "f", "ref_route": "f", "ref_route_mask": "b", "map_points": "f",
     "map_mask": "b", "map_light": "i", "map_lane_id": "i", "map_type": "i", "edge_mask": "b",
-    "map_speed_limit": "f", "route_speed_limit": "f",
+    "map_speed_limit": "f", "route_speed_limit": "f", "ego_since_stop": "f",
     "raster": "u", "det_boxes": "f", "det_types": "i", "det_slot": "i", "det_mask": "b",
 }
 
 SAMPLE_FIELDS = tuple(f.name for f in fields(Sample))
+STOPPED_SPEED = 0.1
+"""m/s: below this the ego stands still (``Sample.ego_since_stop``; the simulator's stop-sign
+check uses the same value)."""
+
+
+def since_stop(speed: np.ndarray, valid: np.ndarray, t: int, cap: float) -> float:
+    """Seconds from the last step at or before ``t`` at which ``speed`` (S,) was below
+    :data:`STOPPED_SPEED` (where ``valid``) to ``t``, at most ``cap``."""
+    stopped = np.flatnonzero((speed[:t + 1] < STOPPED_SPEED) & valid[:t + 1])
+    if len(stopped) == 0:
+        return float(cap)
+    return float(min((t - int(stopped[-1])) * DT, cap))
 
 
 def _check(ok: bool, message: str) -> None:
@@ -561,6 +577,8 @@ def make_sample(scene: Scene, t: int, config: SampleConfig,
         map_type=pad(index.seg_type[segs], 0, np.int64), map_light=pad(map_light, 0, np.int64),
         map_speed_limit=pad(index.seg_speed_limit[segs], 0.0, np.float32),
         route_speed_limit=route_limit,
+        ego_since_stop=np.array([since_stop(ag.states[ego, :, 3], ag.valid[ego], t,
+                                            config.stop_memory_s)], np.float32),
         edge_points=edge_points, edge_mask=edge_mask,
     )
     if config.render_raster:

@@ -75,6 +75,11 @@ class ModelConfig:
     """Privileged (off by default): embed each agent's ground-truth behaviour category in its
     token. An agent's intention is not observable; the paper's tokens carry type, state and
     history only. On, it is the input of the models trained before issue 11."""
+    ego_stop_memory: bool = False
+    """The ego's token also carries the seconds since it last stood still
+    (``Sample.ego_since_stop``, from its own past): with ``ego_history = "current"`` nothing
+    else tells a model that has just stopped at a stop sign (and should go) from one that is
+    about to (and should stop); no trend of its speed, so not the copycat cue."""
     speed_limit_input: bool = True
     """Map and route tokens carry the lanes' speed limit (an HD-map attribute: WOMD,
     CommonRoad and nuPlan maps have it; formats without it get the lane default, 13.9 m/s).

@@ -157,6 +157,8 @@ class AgentEncoder(nn.Module):
         self.role_emb = nn.Embedding(3, D)  # 0 ego, 1 reactive, 2 background
         self.size = nn.Linear(2, D)
         self.feedback = nn.Linear(D, D)
+        self.stop = nn.Linear(1, D) if getattr(cfg, "ego_stop_memory", False) else None
+        self.stop_scale = data.stop_memory_s
         self.register_buffer("dyn_scale", torch.tensor(
             [cfg.pos_scale, cfg.pos_scale, 1.0, 1.0, cfg.speed_scale, cfg.accel_scale]),
             persistent=False)
@@ -177,11 +179,12 @@ class AgentEncoder(nn.Module):
         return out
 
     def queries(self, perceived: Tensor, history: Tensor, history_valid: Tensor,
-                static: Tensor) -> Tensor:
+                static: Tensor, since_stop: Tensor | None = None) -> Tensor:
         """Initial tokens ``(B, A, D)`` from perceived DYN ``(B, A, 6)``, history ``(B, A, H, 5)``
         with ``history_valid`` ``(B, A, H)``. With ``ModelConfig.ego_history = "current"`` the
         ego (slot 0) enters with its current pose and speed only: no past frames, no
-        acceleration."""
+        acceleration. ``since_stop`` (B, 1): the ego's seconds since it last stood still
+        (with ``ModelConfig.ego_stop_memory``)."""
         if self.cfg.ego_history == "current":
             history_valid = history_valid.clone()
             history_valid[:, 0] = False
@@ -192,7 +195,11 @@ class AgentEncoder(nn.Module):
                           history[..., 3], history[..., 4]], dim=-1)
         hd = self.scale_dyn(hd) * history_valid[..., None]
         h = torch.cat([hd, history_valid[..., None].float()], dim=-1).flatten(2)
-        return self.state(self.scale_dyn(perceived)) + self.hist(h) + static
+        out = self.state(self.scale_dyn(perceived)) + self.hist(h) + static
+        if self.stop is not None and since_stop is not None:
+            ego = self.stop(since_stop.to(out.dtype) / self.stop_scale)  # (B, D)
+            out = torch.cat([out[:, :1] + ego[:, None], out[:, 1:]], 1)
+        return out
 
     def feed(self, token: Tensor, dyn: Tensor, static: Tensor) -> Tensor:
         """Next step's input token: the predicted token plus the embedding of the decoded

@@ -131,7 +131,8 @@ class MapleModel(nn.Module):
         x, mask, o = self.prefix(batch)
         h, cache = self.backbone.encode_prefix(x, mask)
         static = self.agents.static(batch.types, batch.behavior, batch.size, batch.num_reactive)
-        q = self.agents.queries(batch.perceived, batch.history, batch.history_valid, static)
+        q = self.agents.queries(batch.perceived, batch.history, batch.history_valid, static,
+                                batch.ego_since_stop)
         return Context(cache=cache, map_tokens=h[:, o[1]:o[2]], map_mask=batch.map_mask,
                        det=h[:, o[3]:o[4]], mapq=h[:, o[4]:o[5]], queries=q, static=static,
                        agent_mask=batch.agent_mask)

@@ -106,8 +106,14 @@ def red_light_runs(scene: Scene, include_scripted: bool = False) -> list[tuple[i
     return out
 
 
+STOPPED = 0.1
+"""m/s: standing still at a stop sign (the simulator's and CARLA's threshold; the expert's
+``SIGN_STOPPED``)."""
+
+
 def stop_sign_violations(scene: Scene) -> list[tuple[int, int]]:
-    """``(agent, step)`` of every stop-sign line crossed without stopping."""
+    """``(agent, step)`` of every stop-sign line crossed without having stood still (below
+    :data:`STOPPED`) within 8 m before it."""
     out = []
     skip = np.array([i.startswith(SCRIPTED_PREFIX) for i in scene.agents.ids])
     v = scene.agents.states[..., 3]
@@ -117,7 +123,7 @@ def stop_sign_violations(scene: Scene) -> list[tuple[int, int]]:
         cross, lon = _line_crossings(scene, c.lane)
         for a, s in zip(*np.nonzero(cross & ~skip[:, None]), strict=True):
             near = (lon[a, :s] > -8.0) & (lon[a, :s] <= 0.5)
-            if not near.any() or v[a, :s][near].min() > 0.5:
+            if not near.any() or v[a, :s][near].min() >= STOPPED:
                 out.append((int(a), int(s)))
     return out
 

@@ -59,7 +59,8 @@ __all__ = [
 
 DECIDE_EVERY = 5  # steps between lane-change / overtaking decisions (0.5 s)
 STOP_GAP = 1.0  # m, IDM gap kept before stop lines and yield points
-SIGN_STOP_TIME = 0.8  # s at (almost) zero speed to clear a stop sign
+SIGN_STOP_TIME = 0.8  # s standing still (below SIGN_STOPPED) to clear a stop sign
+SIGN_STOPPED = 0.1  # m/s: "standing still" at a stop sign (the simulator's and CARLA's 0.1 m/s)
 WEAVE_WAVELENGTH = 60.0  # m, distance over which a distracted agent sways once
 WEAVE_K = 2 * np.pi / WEAVE_WAVELENGTH
 WALKER_LOOK = 30.0  # m, how far pedestrians look for agents ahead
@@ -261,7 +262,7 @@ def expert_step(world: ExpertWorld, state: ExpertState, params: ExpertParams, st
     comfy = d_stop > v * v / (2 * np.maximum(P.comfort_decel, 3.0)) + 0.5
     must_light = has_light & ~P.ignore_lights & (red | (yellow & (S.light_stop | comfy)))
     must_sign = is_sign & ~P.ignore_signs
-    at_line = must_sign & (d_stop < 3.0) & (v < 0.3)
+    at_line = must_sign & (d_stop < 3.0) & (v < SIGN_STOPPED)
     timer = np.where(at_line, S.stop_timer + DT, 0.0)
     cleared = at_line & (timer >= SIGN_STOP_TIME)
     must_sign = must_sign & ~cleared

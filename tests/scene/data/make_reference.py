@@ -1,7 +1,7 @@
 """Writes the generator reference fixtures of ``tests/scene/test_reference.py``.
 
-Run once with the version to freeze (the files here were written at commit 23b33f3, before
-batched generation)::
+Run once with the version to freeze (``generator_reference.json`` names the commit the files
+were written at)::
 
     PYTHONPATH=<checkout> .venv/bin/python tests/scene/data/make_reference.py tests/scene/data
 """
