@@ -106,9 +106,10 @@ def scenes_generate(
         "--workers", min=0, help="Worker processes (0: one per CPU core, up to 8). Scenes are "
                                  "identical whatever the number.")] = 0,
     duration: Annotated[float, typer.Option(
-        "--duration", help="Scene length in seconds (at least 8.5; b2d-lite's scenes are 24 s, "
-                           "so --duration 24 with other seeds builds another held-out suite "
-                           "for `maple eval --suite dir:PATH`).")] = 15.0,
+        "--duration", help="Scene length in seconds (at least 8.5; b2d-lite's scenes are 36 s "
+                           "with the route ending where the expert is at 24 s, so --duration "
+                           "36 with other seeds builds another held-out suite: `maple eval "
+                           "--suite dir:PATH --route-end-s 24`).")] = 15.0,
 ) -> None:
     """Generate N scenes with the built-in scenario generator and print their summary."""
     from maple.limits import current, how_to_raise

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from maple.errors import MapleInputError
 from maple.scene.types import DT, Scene
 
@@ -236,16 +238,22 @@ def closed_loop_scene(scene: Scene, drive: DriveUntil) -> Scene:
     """``scene`` with every agent's states and validity up to ``drive.step`` replaced by the
     simulated ones (the closed loop as it happened; after that step the log, unchanged), so
     that the workbench's window at a replan step before the infraction starts from what the
-    simulator had, not from the log. Noted in ``meta.notes``."""
+    simulator had, not from the log. The navigation commands are the simulator's up to that
+    step and held after it, as the policy's input holds them (the log's later commands follow
+    the logged ego's progress, not the driven one's). Noted in ``meta.notes``."""
     r = drive.result
     n = min(int(drive.step) + 1, r.agent_states.shape[1], scene.num_steps)
     ag = scene.agents.select(slice(None))  # a copy
     ag.states[:, :n] = r.agent_states[:, :n]
     ag.valid[:, :n] = r.agent_valid[:, :n]
+    commands = np.array(scene.commands, copy=True)
+    if r.commands is not None and n > 0:
+        commands[:n] = r.commands[:n]
+        commands[n:] = r.commands[n - 1]
     meta = dataclasses.replace(scene.meta, notes=[
         *scene.meta.notes, f"steps 0..{n - 1}: the closed loop of maple eval (simulated), "
-        "the log after"])
-    return dataclasses.replace(scene, agents=ag, meta=meta)
+        "the log after (navigation commands held at the simulator's last)"])
+    return dataclasses.replace(scene, agents=ag, commands=commands, meta=meta)
 
 
 def regression_scene(scene: Scene, folder: EvalFolder, row: RouteRow,

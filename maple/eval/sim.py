@@ -119,6 +119,10 @@ class SimResult:
     agent_states: np.ndarray = field(repr=False)
     agent_valid: np.ndarray = field(repr=False)
 
+    commands: np.ndarray | None = field(default=None, repr=False)
+    """(T,) int8 the navigation command the ego was given at each step (the simulator's,
+    from its route progress; the same values as :attr:`Observation.command_history`)."""
+
     start_step: int = 0
     """The first simulated step: the arrays hold the logged states of steps ``0..start_step``
     (the history every policy sees at its first plan, :func:`start_step`) and the simulated
@@ -413,7 +417,7 @@ def run_route(scene: Scene, policy: Policy, *, agents: AgentMode = "reactive",
         t=np.arange(T) * DT, x=e[:, 0].copy(), y=e[:, 1].copy(), yaw=e[:, 2].copy(),
         speed=e[:, 3].copy(), accel=e[:, 4].copy(), steer=steer[:T].copy(),
         surround_speed=surround[:T].copy(), agent_states=hist[:, :T].copy(),
-        agent_valid=hval[:, :T].copy(), start_step=k0)
+        agent_valid=hval[:, :T].copy(), commands=cmd_hist[:T].copy(), start_step=k0)
 
 
 

@@ -25,7 +25,7 @@ from workbench.closed_loop_view import (
 )
 from workbench.session import LoadedModel, Session, Setup
 
-STEPS = 20
+STEPS = 35  # the closed loop starts at step 15 (1.5 s of logged history)
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +47,7 @@ def test_setups_drive_in_closed_loop_and_are_scored(drives):
     d, s, e = drives.values()
     # the reactive choice does not change the closed loop: one drive for both model setups
     assert s.result is d.result and s.name == "selector"
-    assert [im.step for im in d.imagined] == [0, 5, 10, 15] and e.imagined == []
+    assert [im.step for im in d.imagined] == [15, 20, 25, 30] and e.imagined == []
     assert d.steps == STEPS and len(d.result.t) == STEPS + 1
     for x in (d, e):
         assert 0.0 <= x.route_completion <= 100.0 and x.driving_score <= x.route_completion
@@ -82,7 +82,8 @@ def test_drive_view_frame_k_is_the_simulator_step_k(scene, drives):
 def test_overlay_draws_the_latest_replan_beside_what_happened(scene, drives):
     d = drives["default"]
     r = d.result
-    for step, want in ((0, 0), (4, 0), (5, 5), (13, 10), (STEPS, 15)):
+    assert d.latest(14) is None  # the logged history: nothing planned yet
+    for step, want in ((15, 15), (19, 15), (20, 20), (28, 25), (STEPS, 30)):
         im = d.latest(step)
         assert im is not None and im.step == want
         got = overlay(d, step)
@@ -109,18 +110,19 @@ def test_overlay_draws_the_latest_replan_beside_what_happened(scene, drives):
 def test_numbers_are_the_evaluations_divergence(scene, drives):
     d = drives["default"]
     r = d.result
-    im = d.latest(12)
+    im = d.latest(27)
     n = d.numbers(im)
     rd = replan_divergence(im, align(im, r.agent_states, r.agent_valid, scene.agents.ids))
-    assert n.step == 10 and n.time == pytest.approx(1.0)
+    assert n.step == 25 and n.time == pytest.approx(2.5)
     assert n.ade_ego == rd.ade[0] and n.fde_ego == rd.fde[0]
     react = rd.ade[(im.roles == 1) & np.isfinite(rd.ade)]
     assert n.ade_reactive == pytest.approx(react.mean())
     assert (n.ttc_imagined, n.ttc_actual) == (rd.ttc_imagined, rd.ttc_actual)
     assert d.numbers(im) is n  # cached per replan
-    text = table_markdown(drives, 12)
+    text = table_markdown(drives, 27)
     assert f"{n.ade_ego:.2f} m" in text and "`expert`" in text
-    assert time_label(d, 12, 20) == "closed loop · t = 1.2 s / 2.0 s · latest replan 1.0 s"
+    assert time_label(d, 27, 35) == "closed loop · t = 2.7 s / 3.5 s · latest replan 2.5 s"
+    assert time_label(d, 10, 35).endswith("no replan imagined")
 
 
 def _hand_result(scene, T):

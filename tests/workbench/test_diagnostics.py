@@ -129,7 +129,7 @@ def test_diagnostic_series(view):
 def test_agent_rows_by_hand(view):
     w = _copy(view)
     w.planner[0, 1] = -1  # veh7 driven by no planner in setup b (its logged track)
-    rows = agent_rows({"a": view, "b": w}, step=2)
+    rows = agent_rows({"a": view, "b": w}, step=3)
     assert controlled_ids({"a": view}) == ["ego", "veh7", "veh2", "veh15"]
     assert [(r["agent"], r["setup"], r["index"]) for r in rows[:4]] == [
         ("ego", "a", 0), ("ego", "b", 1), ("veh7", "a", 0), ("veh7", "b", 1)]
@@ -137,14 +137,16 @@ def test_agent_rows_by_hand(view):
     ego, veh7, veh7b = rows[0], rows[2], rows[3]
     assert ego["role"] == "ego" and ego["planner"] == "ego" and ego["valid"]
     p = view.positions[0, :, 0]
-    assert ego["speed"] == pytest.approx(math.hypot(*(p[2] - p[1])) / 0.5)
-    assert math.isinf(ego["ttc"]) and not ego["collision"]  # no TTC for the ego at frame 2
-    for t in STEP_TERMS:  # step 2: index 1 of the step arrays
-        assert ego[f"step/{t}"] == pytest.approx(view.step_rewards[t][0, 0, 1])
+    assert ego["speed"] == pytest.approx(math.hypot(*(p[3] - p[2])) / 0.5)
+    assert ego["ttc"] == pytest.approx(0.6, abs=1e-6) and not ego["collision"]
+    for t in STEP_TERMS:  # step 3: index 2 of the step arrays
+        assert ego[f"step/{t}"] == pytest.approx(view.step_rewards[t][0, 0, 2])
     assert veh7["role"] == "reactive" and veh7["planner"] == "planner_1"
-    assert veh7["ttc"] == 0.0 and veh7["collision"]  # veh7 and veh15 collide at frame 2
+    assert veh7["ttc"] == 0.0 and veh7["collision"]  # veh7 and veh2 collide at frame 3
     assert veh7["step/ttc_penalty"] == pytest.approx(0.95, abs=5e-3)
     assert veh7b["planner"] == "log"
+    veh15 = agent_rows({"a": view}, step=2)[3]
+    assert veh15["agent"] == "veh15" and math.isinf(veh15["ttc"])  # nothing ahead at frame 2
     # frame 0: no step reward yet; the speed is frame 1's
     r0 = agent_rows({"a": view}, step=0)[0]
     assert all(math.isnan(r0[f"step/{t}"]) for t in STEP_TERMS)
@@ -175,13 +177,15 @@ def test_agent_rows_background_absent_and_invalid(view):
 def test_agent_table_html(view):
     w = _copy(view)
     w.agent_ids[2] = "<b>x&y"
-    rows = agent_rows({"a": w, "b": w}, step=2)
-    text = agent_table_html(rows, 2, 0.5, ["rgb(1, 2, 3)", "rgb(4, 5, 6)"])
-    assert "<b>Agents at rollout step 2</b>" in text and "+1.0 s" in text
+    rows = agent_rows({"a": w, "b": w}, step=3)
+    text = agent_table_html(rows, 3, 0.5, ["rgb(1, 2, 3)", "rgb(4, 5, 6)"])
+    assert "<b>Agents at rollout step 3</b>" in text and "+1.5 s" in text
     assert "&lt;b&gt;x&amp;y" in text and "<b>x&y" not in text
     assert text.count("<b>ego</b>") == 1 and text.count("<b>veh7</b>") == 1
-    assert text.count(">hit<") == 4  # veh7 and veh15, in both setups
-    assert ">none<" in text  # the ego has no TTC
+    assert text.count(">hit<") == 4  # veh7 and veh2 (shown as <b>x&y), in both setups
+    assert ">none<" not in text and ">0.60<" in text  # every TTC finite; the ego's 0.6 s
+    at2 = agent_table_html(agent_rows({"a": w}, step=2), 2, 0.5)
+    assert ">hit<" not in at2 and ">none<" in at2  # veh15: nothing ahead at frame 2
     assert "rgb(4, 5, 6)" in text and "planner_1" in text
     ego = rows[0]
     assert f">{ego['step/vehicle_step']:.2f}<" in text

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from maple.errors import MapleInputError
-from maple.eval.sim import DT, ConstantVelocityPolicy, run_route
+from maple.eval.sim import DT, ConstantVelocityPolicy, run_route, start_step
 from maple.scene.generator import generate_scene
 from workbench.recordings import list_entities, read_recording, read_sim_recording
 from workbench.rerun.schema import ROUTE_METRICS
@@ -58,7 +58,10 @@ def test_routes_round_trip(sim_recording):
         np.testing.assert_allclose(got.time, np.arange(T) * DT, atol=1e-9)
         np.testing.assert_allclose(got.ego_positions, np.stack([res.x, res.y], -1), atol=1e-3)
         np.testing.assert_allclose(got.speed, res.speed, atol=1e-4)
-        assert min(got.progress[-1], res.route_length) == pytest.approx(res.progress, abs=1e-6)
+        # progress is logged from the route's start; the scored route starts at the handover
+        handed = got.progress[res.start_step]
+        assert min(got.progress[-1] - handed, res.route_length) == pytest.approx(res.progress,
+                                                                                 abs=1e-6)
         assert [(e.kind, e.step, e.other) for e in got.events] == [
             (e.kind, e.step, e.other) for e in res.events]
         np.testing.assert_allclose([e.time for e in got.events], [e.time for e in res.events],
@@ -72,8 +75,10 @@ def test_routes_round_trip(sim_recording):
         np.testing.assert_allclose(got.positions[valid], res.agent_states[..., :2]
                                    .transpose(1, 0, 2)[valid], atol=1e-3)
         assert np.isnan(got.positions[~valid]).all()
-        # the plan starts where it was made and has W + 1 points
-        assert got.plan.shape == (T, 7, 2) and not np.isnan(got.plan).any()
+        # the plan starts where it was made and has W + 1 points; none over the logged history
+        k0 = res.start_step
+        assert k0 > 0 and got.plan.shape == (T, 7, 2)
+        assert np.isnan(got.plan[:k0]).all() and not np.isnan(got.plan[k0:]).any()
         assert len(got.route) == len(scene.route)
         assert res.termination in got.summary
 
@@ -106,7 +111,8 @@ def test_unfinished_route_is_absent(tmp_path):
     run_route(scene, ConstantVelocityPolicy(), max_steps=5, on_step=log.step)
     log.flush()  # never ended, never closed (as if killed)
     routes = read_sim_recording(path)
-    assert [r.key for r in routes] == ["route_done"] and routes[0].num_steps == 6
+    assert [r.key for r in routes] == ["route_done"]
+    assert routes[0].num_steps == start_step(scene) + 6  # the logged history, then 5 driven
     log.close()
 
 
