@@ -190,12 +190,24 @@ class FailuresPanel:
         self.note.content = (
             f"Opened **{row.route_id}** at window t = {t} ({t * dt:.1f} s): the closed loop as "
             f"driven up to the infraction ({inf.label()}) by {label}; "
-            + ("the rollout shown is the model's imagination at its replan there."
-               if im is not None and t == im.step else
-               f"`{pol.get('kind')}` imagines nothing: the rollout shown is the workbench "
-               "model's from that state."))
+            + self._window_note(im, t, dt, pol.get("kind")))
         self.v.info(f"opened {row.route_id}: {inf.label()}")
         self.v.changed(camera=True)
+
+    def _window_note(self, im: Any, t: int, dt: float, kind: Any) -> str:
+        """What the opened window's rollout is: the policy's own imagination, or (when its
+        replan leaves too little scene after it for a window, or it imagines nothing) the
+        workbench model's rollout from the window shown."""
+        if im is not None and t == im.step:
+            return "the rollout shown is the model's imagination at its replan there."
+        if im is not None:
+            after = self.v.session.sample_config.span(None)[1] * dt
+            return (f"its last replan before it ({im.step * dt:.1f} s) leaves less than the "
+                    f"{after:.1f} s of scene a window needs after it: the rollout shown is the "
+                    f"workbench model's from the window at {t * dt:.1f} s, not the run's "
+                    "imagination.")
+        return (f"`{kind}` imagines nothing: the rollout shown is the workbench model's from "
+                "that state.")
 
     def save(self) -> None:
         if self.folder is None or self.opened is None:
