@@ -159,11 +159,19 @@ def find_eval_folders(roots: Any, limit: int = 50) -> list[Path]:
 
 
 def same_checkpoint(a: str | Path, b: str | Path) -> bool:
-    """Whether two checkpoint paths name the same file (a run folder stands for its
-    ``model.json``; relative paths from the current folder)."""
+    """Whether two checkpoint paths name the same file (a folder stands for the checkpoint
+    ``maple eval --checkpoint`` takes from it: a run folder's ``model.json``, a stage
+    folder's newest good ``step_*`` file; relative paths from the current folder)."""
+    from maple.train.runconfig import find_checkpoint
+
     def resolve(p: str | Path) -> Path:
         p = Path(p).expanduser()
-        return (p / "model.json" if p.is_dir() else p).resolve()
+        if p.is_dir():
+            try:
+                p = find_checkpoint(p)
+            except MapleInputError:
+                p = p / "model.json"
+        return p.resolve()
 
     try:
         return resolve(a) == resolve(b)

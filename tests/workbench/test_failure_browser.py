@@ -177,3 +177,19 @@ def test_a_run_folder_and_its_model_json_are_the_same_checkpoint(tmp_path, monke
     assert same_checkpoint(run, "runs/a/model.json")
     assert same_checkpoint("runs/a", run / "model.json")
     assert not same_checkpoint(run, tmp_path / "runs" / "b" / "model.json")
+
+
+def test_a_stage_folder_is_its_newest_checkpoint(tmp_path, monkeypatch):
+    """``maple eval --checkpoint runs/x/rl`` records the step file it loaded; the workbench
+    served on the same folder is that run's checkpoint."""
+    from maple.train.checkpoint import save_checkpoint
+    from workbench.failure_browser import same_checkpoint
+
+    stage = tmp_path / "runs" / "x" / "rl"
+    state = {"w": torch.zeros(2)}
+    old = save_checkpoint(stage / "step_00000050", state, None, {"step": 50})
+    new = save_checkpoint(stage / "step_00000100", state, None, {"step": 100})
+    monkeypatch.chdir(tmp_path)
+    assert same_checkpoint("runs/x/rl", new)
+    assert same_checkpoint(stage, "runs/x/rl/step_00000100.json")
+    assert not same_checkpoint(stage, old)
