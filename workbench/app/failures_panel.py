@@ -90,10 +90,14 @@ class FailuresPanel:
         return [PICK, *(str(p) for p in find_eval_folders(roots))]
 
     def run_picked(self) -> None:
-        """The picker's choice goes into the folder field and is loaded."""
-        if self.runs.value != PICK:
-            self.path.value = self.runs.value
-            self.load()
+        """The picker's choice goes into the folder field and is loaded (unless it is the
+        folder loaded already: :meth:`load` sets the picker to it)."""
+        value = self.runs.value
+        if value == PICK or (self.folder is not None
+                             and value == str(self.folder.path.parent.resolve())):
+            return
+        self.path.value = value
+        self.load()
 
     def find_runs(self) -> None:
         runs = self._runs()
@@ -121,6 +125,10 @@ class FailuresPanel:
                               f"`{self.folder.policy.get('kind', '?')}`): "
                               f"{len(self.folder.rows)} routes, worst first\n\n"
                               + self.folder.table_markdown(limit=15))
+        shown = str(self.folder.path.parent.resolve())  # the picker names the run loaded
+        if shown not in self.runs.options:
+            set_options(self.runs, [*self.runs.options, shown])
+        self.runs.value = shown
         self.v.info(f"read {len(self.folder.rows)} routes, {len(choices)} infractions")
 
     def run_model(self) -> tuple[Any, str]:

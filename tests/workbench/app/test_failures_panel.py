@@ -59,3 +59,9 @@ def test_an_infraction_opens_where_it_happened_and_saves_as_a_regression(browser
     back = load_scene(path)
     assert row.route_id in back.meta.notes[-1] and inf.kind in back.meta.notes[-1]
     page.screenshot(path=str(ARTIFACTS / "failures-saved.png"))
+    # loaded from the folder field, the picker names the run loaded (not "pick an eval run")
+    pick(page, "Eval run", "(pick an eval run)")
+    wait_until(lambda: view.failures.runs.value == "(pick an eval run)", what="the picker")
+    page.get_by_role("button", name="Load eval").click()
+    wait_until(lambda: view.failures.runs.value == run, what="the picker naming the run")
+    assert str(view.failures.folder.path.parent) == run
