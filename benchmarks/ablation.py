@@ -17,9 +17,10 @@ RL. Rows (``--rows`` picks some by key):
 - ``nolimits``: no speed limits on the map and route tokens, through the DAgger stage (against
   ``dagger``);
 - ``g``: RL with the global reward alone (``w_vehicle = w_diversity = 0``), ``nodiv``: RL
-  without the diversity reward (G + r), ``paperrl``: RL in the paper's form (one advantage of
-  the total return for every action, every agent's latent and the ego mode sampled, no
-  DS-priced ego terms): each from ``dagger``'s checkpoint (against ``rl``: the reward terms
+  without the diversity reward (G + r), ``dsrl``: RL with the departures of README's table
+  (the ego's own advantage, only the ego's latent sampled, the command's ego mode, ego costs
+  for collisions, red lights and stop signs, no waiting cost near a leader or stop line):
+  each from ``dagger``'s checkpoint (against ``rl``, the paper's form: the reward terms
   switched on in turn, G, + r, + D);
 - ``single``: one behaviour planner for every reactive agent, the whole recipe (against
   ``rl``);
@@ -41,9 +42,9 @@ import sys
 from pathlib import Path
 
 BIN = Path(sys.executable).parent
-PAPER_RL = ["stage.rl_ego_advantage=false", "stage.rl_sample_reactive=true",
-            'stage.rl_actions=["latent", "mode", "planner"]', "reward.ego_collision_cost=0",
-            "reward.red_light_cost=0", "reward.stop_sign_cost=0", "reward.excuse_waiting=false"]
+DS_RL = ["stage.rl_ego_advantage=true", "stage.rl_sample_reactive=false",
+         'stage.rl_actions=["latent", "planner"]', "reward.ego_collision_cost=20",
+         "reward.red_light_cost=10", "reward.stop_sign_cost=5", "reward.excuse_waiting=true"]
 ROWS: dict[str, tuple[str, list[str], str]] = {
     # key: (label, overrides, what is trained: a stage of the base run, "through-dagger",
     # "all" (the whole recipe) or "rl-from-dagger")
@@ -61,8 +62,8 @@ ROWS: dict[str, tuple[str, list[str], str]] = {
           "rl-from-dagger"),
     "nodiv": ("RL with G + r (no diversity reward)", ["reward.w_diversity=0"],
               "rl-from-dagger"),
-    "paperrl": ("RL in the paper's form (one advantage, all actions sampled, no DS terms)",
-                PAPER_RL, "rl-from-dagger"),
+    "dsrl": ("RL with the ego's own advantage and DS-priced ego terms", DS_RL,
+             "rl-from-dagger"),
     "single": ("single planner, the recipe", ["model.num_planners=1"], "all"),
     "nr0": ("0 reactive agents, the recipe", ["sample.num_reactive=0"], "all"),
     "nr2": ("2 reactive agents, the recipe", ["sample.num_reactive=2"], "all"),

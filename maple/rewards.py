@@ -121,24 +121,26 @@ class RewardConfig:
     """Weight of the summed vehicle-specific rewards in the total return."""
     w_ego: float = 1.0
     """Extra factor on the ego's own vehicle-specific reward."""
-    # What Bench2Drive's driving score prices, for the ego (0 / False: the paper's form)
-    ego_collision_cost: float = 20.0
-    """Subtracted once from the ego's vehicle reward when it collides in the rollout: more than
-    any wait can cost (at most T x no_progress_cost plus the forgone RC, about 8 + 5 at
-    T = 8), as the driving score prices a collision (x 0.5 .. 0.65) and a wait not at all."""
+    # What Bench2Drive's driving score prices, for the ego (0 / False, the defaults: the paper's
+    # form; README "Departures" gives the values tried and what they did)
+    ego_collision_cost: float = 0.0
+    """Subtracted once from the ego's vehicle reward when it collides in the rollout. 20 is
+    more than any wait can cost (at most T x no_progress_cost plus the forgone RC, about 8 + 5
+    at T = 8), as the driving score prices a collision (x 0.5 .. 0.65) and a wait not at all;
+    at the cpu preset the ego then learnt to brake and creep (README "Departures")."""
     ego_collision_at_fault: bool = True
     """Price only the ego's collisions at fault: with an agent whose centre is not behind the
     ego's rear quarter (being hit from behind is not the ego's doing; nuPlan's at-fault rule).
     A model's imagined agents drive into the ego more than real ones: slowing down for them
     would be learnt otherwise."""
-    red_light_cost: float = 10.0
+    red_light_cost: float = 0.0
     """Subtracted from the ego's vehicle reward per red-light crossing (DS x 0.7)."""
-    stop_sign_cost: float = 5.0
+    stop_sign_cost: float = 0.0
     """Subtracted from the ego's vehicle reward per stop-sign line crossed without having come
     below ``stopped_speed`` in the rollout before it (DS x 0.8)."""
     stopped_speed: float = 0.5
     """m/s: 'stopped' for the stop-sign term."""
-    excuse_waiting: bool = True
+    excuse_waiting: bool = False
     """No no-progress cost for a controlled agent while a leader, a red or yellow light's stop
     line or a stop-sign line is within its stopping distance ahead (waiting there is right)."""
     wait_decel: float = 3.0

@@ -392,18 +392,26 @@ def test_contacts_in_one_pass_equal_collisions_and_ttc():
 # ------------------------------------------------------------------------------------------
 # What the driving score prices: collision > wait, excused waits, red lights, stop signs
 
-PAPER = RewardConfig(ego_collision_cost=0.0, red_light_cost=0.0, stop_sign_cost=0.0,
-                     excuse_waiting=False)
+PAPER = RewardConfig()  # the defaults: the paper's form, no ego-only terms
+# the departure (README "Departures"): ego costs priced like the driving score prices them
+DS = RewardConfig(ego_collision_cost=20.0, red_light_cost=10.0, stop_sign_cost=5.0,
+                  excuse_waiting=True)
+
+
+def test_the_default_reward_is_the_papers_form():
+    assert (PAPER.ego_collision_cost, PAPER.red_light_cost, PAPER.stop_sign_cost) == (0, 0, 0)
+    assert not PAPER.excuse_waiting
 
 
 def test_a_collision_costs_more_than_any_wait():
     """A hand-built pair of rollouts: the ego waits T steps on a free road (no progress at
     every step) or drives on at 10 m/s into a parked car. The driving score prices the crash
-    (x 0.6) and not the wait; so does the ego's reward, but not the paper's form."""
+    (x 0.6) and not the wait; so does the ego's reward with the DS-priced terms, but not the
+    paper's form."""
     wait = build({0: still(0.0, 0.0), **FAR})
     crash = collision_scene()
     both = cat([wait, crash])
-    new = compute_rewards(both)
+    new = compute_rewards(both, DS)
     assert new.no_progress[0, 0].tolist() == [1.0] * T  # the wait is not excused
     assert new.ego_penalty.tolist() == [0.0, 20.0]
     assert new.ego_total[0] > new.ego_total[1]
@@ -414,46 +422,46 @@ def test_a_collision_costs_more_than_any_wait():
 
 def test_waiting_behind_a_leader_or_at_a_red_light_is_not_penalised():
     behind = build({0: still(0.0, 0.0), 1: still(9.0, 0.0)})  # a stopped car 9 m ahead
-    terms = compute_rewards(behind)
+    terms = compute_rewards(behind, DS)
     assert terms.held[0, 0].all() and terms.no_progress[0, 0].tolist() == [0.0] * T
     assert terms.no_progress[0, 1].tolist() == [1.0] * T  # nothing ahead of the car
     assert compute_rewards(behind, PAPER).no_progress[0, 0].tolist() == [1.0] * T
     far = build({0: still(0.0, 0.0), 1: still(40.0, 0.0)})  # beyond stopping distance
-    assert compute_rewards(far).no_progress[0, 0].tolist() == [1.0] * T
+    assert compute_rewards(far, DS).no_progress[0, 0].tolist() == [1.0] * T
     # standing 4 m before a red light's stop line (lane 0 ends at x = 0)
     lanes = [lane(0, 0.0, -40.0, 0.0, piece=20.0), lane(1, 0.0, 0.0, 40.0)]
     for state, held in ((LightState.RED, True), (LightState.GREEN, False)):
         inp = build({0: still(-6.0, 0.0), **FAR}, lanes=lanes,
                     lights={0: [int(state)] * R, 1: [0] * R})
-        t = compute_rewards(inp)
+        t = compute_rewards(inp, DS)
         assert bool(t.held[0, 0].all()) is held
         assert t.no_progress[0, 0].tolist() == ([0.0] if held else [1.0]) * T
 
 
 def test_red_light_and_stop_sign_costs():
-    red = compute_rewards(red_light_scene(LightState.RED))
+    red = compute_rewards(red_light_scene(LightState.RED), DS)
     assert red.ego_penalty.tolist() == [10.0]
-    assert compute_rewards(red_light_scene(LightState.GREEN)).ego_penalty.tolist() == [0.0]
+    assert compute_rewards(red_light_scene(LightState.GREEN), DS).ego_penalty.tolist() == [0.0]
     # the same drive over a stop-sign line: 5 when it never stopped, 0 after a stop
     base = red_light_scene(LightState.GREEN)
     sign = torch.zeros_like(base.map_mask)
     sign[0, :2] = True  # lane 0's two pieces end at a stop sign (the last one counts)
     inp = dataclasses.replace(base, map_stop_sign=sign).validate()
-    assert compute_rewards(inp).ego_penalty.tolist() == [5.0]
+    assert compute_rewards(inp, DS).ego_penalty.tolist() == [5.0]
     xs = [-25.0, -15.0, -5.0, -5.0, 8.0]  # stands at x = -5 (frames 2-3), then crosses
     stopped = dataclasses.replace(inp, states=inp.states.clone())
     stopped.states[0, 0, :, 0] = torch.tensor(xs)
     stopped.states[0, 0, :, 3] = torch.tensor([10.0, 10.0, 0.0, 0.0, 10.0])
-    assert compute_rewards(stopped).ego_penalty.tolist() == [0.0]
+    assert compute_rewards(stopped, DS).ego_penalty.tolist() == [0.0]
 
 
 def test_being_hit_from_behind_is_not_the_egos_collision():
     # a car runs into the standing ego from behind at frame 2 (and stays on it)
     rear = build({0: still(0.0, 0.0), 1: [(-12.0, 0.0), (-6.0, 0.0), (-3.0, 0.0), (-3.0, 0.0),
                                           (-3.0, 0.0)]}, speed={1: 6.0})
-    t = compute_rewards(rear)
+    t = compute_rewards(rear, DS)
     assert t.collision[0, 0, 2] and t.ego_penalty.tolist() == [0.0]
-    assert compute_rewards(rear, RewardConfig(ego_collision_at_fault=False)
+    assert compute_rewards(rear, dataclasses.replace(DS, ego_collision_at_fault=False)
                            ).ego_penalty.tolist() == [20.0]
     # the ego running into a car ahead is its collision
-    assert compute_rewards(collision_scene()).ego_penalty.tolist() == [20.0]
+    assert compute_rewards(collision_scene(), DS).ego_penalty.tolist() == [20.0]

@@ -67,24 +67,25 @@ class StageConfig:
     """SFT: background agents follow the motion head or their logged future."""
     rl_group_size: int = 4
     """GRPO: rollouts per scene (Q)."""
-    rl_actions: tuple[str, ...] = ("latent", "planner")
+    rl_actions: tuple[str, ...] = ("latent", "mode", "planner")
     """GRPO: sampled actions whose log-probability is trained: planner latents (`latent`),
     the ego mode drawn from the mode scorer (`mode`), planner choices from the selector
-    (`planner`). Without `mode` the ego follows its navigation command's mode in RL, as
-    `maple eval` drives it by default (`--ego-mode command`); with it RL samples the mode
-    scorer, which `maple eval --ego-mode scorer` then follows (the paper's form)."""
-    rl_sample_reactive: bool = False
+    (`planner`). The default is the paper's form: every action sampled, the ego mode from the
+    scorer (`maple eval --ego-mode scorer` follows it; `maple eval`'s default drives the
+    navigation command's mode, which the scorer is also trained towards in SFT). Without
+    `mode` the ego follows its command's mode in RL too."""
+    rl_sample_reactive: bool = True
     """GRPO: the reactive agents draw their planner latents too (the paper: every controlled
-    agent's action is sampled). False: within a group only the ego's latent is drawn and the
-    reactive agents follow their prior means, so that the group's returns differ by the ego's
-    actions, not by the other agents' sampling noise (their planner choices are still drawn
-    when ``planner`` is an action)."""
-    rl_ego_advantage: bool = True
-    """GRPO: the ego's actions (its planner latent and mode) get their own advantage, from
-    the group-centred ego return G + r^e (``RewardTerms.ego_total``), and the reactive agents'
-    actions the advantage of the total return R; False: every action the advantage of R, the
-    paper's Eq. grpo_loss (the ego's reward is then 1 of 1 + N_R vehicle terms and its
-    log-probability summed with the reactive agents')."""
+    agent's action is sampled; the default). False: within a group only the ego's latent is
+    drawn and the reactive agents follow their prior means, so that the group's returns
+    differ by the ego's actions, not by the other agents' sampling noise (their planner
+    choices are still drawn when ``planner`` is an action)."""
+    rl_ego_advantage: bool = False
+    """GRPO: True gives the ego's actions (its planner latent and mode) their own advantage,
+    from the group-centred ego return G + r^e (``RewardTerms.ego_total``), and the reactive
+    agents' actions the advantage of the total return R; False (the default): every action
+    the advantage of R, the paper's Eq. grpo_loss (the ego's reward is then 1 of 1 + N_R
+    vehicle terms and its log-probability summed with the reactive agents')."""
     rl_background: Literal["motion", "log"] = "motion"
     """GRPO: background agents follow the motion head or their log."""
     rl_inner_iters: int = 1

@@ -10,6 +10,10 @@ from maple.train.stages import StageConfig, pretrain_step, rl_logp, rl_step, sft
 from tests.model.conftest import tiny_model
 
 LC, SC = LossConfig(), StageConfig(rl_group_size=3, rl_plan_anchor=0.1)
+# RL with the departures (README "Departures"): the ego's own advantage, only the ego's latent
+# drawn, the ego on its command's mode
+SC_EGO = StageConfig(rl_group_size=3, rl_plan_anchor=0.1, rl_actions=("latent", "planner"),
+                     rl_sample_reactive=False, rl_ego_advantage=True)
 
 
 def _grads(model) -> float:
@@ -76,10 +80,16 @@ def test_sft_trains_the_mode_scorer_and_the_planner_selector(tiny_batch):
     assert model.selector.net[0].weight.grad is None
 
 
+def test_rl_defaults_are_the_papers_form():
+    sc = StageConfig()
+    assert set(sc.rl_actions) == {"latent", "mode", "planner"}
+    assert sc.rl_sample_reactive and not sc.rl_ego_advantage
+
+
 def test_rl_terms_and_replay(tiny_batch):
     model = tiny_model().train()
     gen = torch.Generator().manual_seed(1)
-    loss, terms, trace = rl_step(model, tiny_batch, LC, SC, generator=gen)
+    loss, terms, trace = rl_step(model, tiny_batch, LC, SC_EGO, generator=gen)
     assert torch.isfinite(loss)
     assert trace.rewards is not None and trace.group_size == 3
     assert {"rl", "rl/pg", "rl/pg_ego", "rl/pg_others", "reward/total", "reward/ego_total",
@@ -89,26 +99,27 @@ def test_rl_terms_and_replay(tiny_batch):
     loss.backward()
     assert _grads(model) > 0
     assert model.selector.net[0].weight.grad.abs().sum() > 0
-    # by default the ego follows its command's mode in RL, as maple eval drives it
+    # without `mode` the ego follows its command's mode in RL, as maple eval drives it
     R = trace.horizon + 1
     cmd = (tiny_batch.commands[:, :R] - 1).clamp(0, 5).repeat_interleave(3, 0)
     assert (trace.ego_mode == cmd).all()
     assert model.mode_scorer.net[0].weight.grad is None
     # the parts of the log-probability: ego (latent) + others (latents, planner choices)
-    parts = {p: rl_logp(trace, SC.rl_actions, p) for p in ("all", "ego", "others")}
+    parts = {p: rl_logp(trace, SC_EGO.rl_actions, p) for p in ("all", "ego", "others")}
     torch.testing.assert_close(parts["all"], parts["ego"] + parts["others"])
     torch.testing.assert_close(parts["ego"], trace.logp_ego)
-    # by default only the ego draws its latent: the reactive agents follow their prior means
-    assert not SC.rl_sample_reactive
+    # without rl_sample_reactive only the ego draws its latent: the reactive agents follow
+    # their prior means
+    assert not SC_EGO.rl_sample_reactive
     torch.testing.assert_close(trace.latents[:, 1:], trace.mu_p[:, 1:])
     assert (trace.latents[:, 0] != trace.mu_p[:, 0]).any()
     # replaying the same actions under the same parameters gives the same log-probabilities
     with torch.no_grad():
         again = rollout(model, tiny_batch, policy="sample", group_size=3,
                         select_planners=True, replay=trace.detach(), rewards=False,
-                        sample_reactive=SC.rl_sample_reactive)
-    a = rl_logp(again, SC.rl_actions)
-    b = rl_logp(trace, SC.rl_actions).detach()
+                        sample_reactive=SC_EGO.rl_sample_reactive)
+    a = rl_logp(again, SC_EGO.rl_actions)
+    b = rl_logp(trace, SC_EGO.rl_actions).detach()
     assert torch.allclose(a, b, atol=1e-3, rtol=1e-5)
 
 
